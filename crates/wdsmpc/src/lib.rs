@@ -1,0 +1,35 @@
+//! # wdsmpc: economic MPC of water distribution systems with move blocking
+//!
+//! At every step `k` the controller solves, over a horizon of `Np` steps,
+//!
+//! ```text
+//! min  Σ_j  w_e ψ(k+j) Ts Σ_p P_p(q_p(k+j))            pump energy cost under the tariff ψ
+//!         + w_s Σ_t (h_t(k+j+1) − h_ref,t)²            tank-level safety
+//!         + w_Δ ‖u(k+j) − u(k+j−1)‖²                   actuator smoothness
+//!         + Σ_t (linear ξ_t + quadratic ξ_t²)          soft safety band
+//! s.t. h(k+j+1) = h(k+j) + Ts diag(1/A) (B_u u + B_d d)   tank dynamics (RK4, exact here)
+//!      0 = E u(k+j) + Λ d(k+j)                          junction balance, exactly
+//!      u_min ≤ u ≤ u_max,  h_min ≤ h ≤ h_max            hard bounds
+//!      s_min − ξ_lo ≤ h ≤ s_max + ξ_hi,  ξ ≥ 0          soft band
+//!      u(k+j) = P d(k+j) + N v(k+j), v = blocking map of z
+//! ```
+//!
+//! with `P_p(q) = γ/1000 · q/3600 · H(q)/η(q)` the pump power. The modules follow the data:
+//! [`network`] → [`scenario`] → [`model`] → [`blocking`] → [`ocp`] → [`solver`] → [`mpc`] →
+//! [`sim`] → [`metrics`] → [`output`]; [`config`] turns a TOML file into a validated [`Problem`].
+
+pub mod blocking;
+pub mod config;
+pub mod linalg;
+pub mod metrics;
+pub mod model;
+pub mod mpc;
+pub mod network;
+pub mod ocp;
+pub mod output;
+pub mod scenario;
+pub mod sim;
+pub mod solver;
+
+pub use blocking::Strategy;
+pub use config::{ConfigError, ConfigSpec, Problem};

@@ -1,0 +1,401 @@
+//! Small dense linear algebra: a row-major matrix and the few factorisations the model needs
+//! (orthonormal bases of a row space and of a null space, a minimum-norm solve).
+//!
+//! The matrices here are network-sized (junctions × actuators) or horizon-sized; they are built
+//! once per problem structure, so clarity wins over blocking for cache.
+
+/// A dense row-major matrix of `f64`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mat {
+    rows: usize,
+    cols: usize,
+    data: Vec<f64>,
+}
+
+impl Mat {
+    /// A `rows × cols` matrix of zeros.
+    pub fn zeros(rows: usize, cols: usize) -> Self {
+        Mat {
+            rows,
+            cols,
+            data: vec![0.0; rows * cols],
+        }
+    }
+
+    /// The `n × n` identity.
+    pub fn identity(n: usize) -> Self {
+        let mut m = Mat::zeros(n, n);
+        for i in 0..n {
+            m[(i, i)] = 1.0;
+        }
+        m
+    }
+
+    /// Builds a matrix from its rows; every row must have the same length.
+    pub fn from_rows(rows: &[Vec<f64>]) -> Self {
+        let cols = rows.first().map_or(0, |r| r.len());
+        let mut m = Mat::zeros(rows.len(), cols);
+        for (i, r) in rows.iter().enumerate() {
+            assert_eq!(r.len(), cols, "Mat::from_rows: ragged rows");
+            m.row_mut(i).copy_from_slice(r);
+        }
+        m
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    pub fn row(&self, i: usize) -> &[f64] {
+        &self.data[i * self.cols..(i + 1) * self.cols]
+    }
+
+    pub fn row_mut(&mut self, i: usize) -> &mut [f64] {
+        &mut self.data[i * self.cols..(i + 1) * self.cols]
+    }
+
+    pub fn col(&self, j: usize) -> Vec<f64> {
+        (0..self.rows).map(|i| self[(i, j)]).collect()
+    }
+
+    pub fn transpose(&self) -> Mat {
+        let mut t = Mat::zeros(self.cols, self.rows);
+        for i in 0..self.rows {
+            for j in 0..self.cols {
+                t[(j, i)] = self[(i, j)];
+            }
+        }
+        t
+    }
+
+    /// `self · x`.
+    pub fn mul_vec(&self, x: &[f64]) -> Vec<f64> {
+        assert_eq!(x.len(), self.cols);
+        (0..self.rows).map(|i| dot(self.row(i), x)).collect()
+    }
+
+    /// `selfᵀ · x`.
+    pub fn tmul_vec(&self, x: &[f64]) -> Vec<f64> {
+        assert_eq!(x.len(), self.rows);
+        let mut y = vec![0.0; self.cols];
+        for (i, &xi) in x.iter().enumerate() {
+            if xi != 0.0 {
+                axpy(xi, self.row(i), &mut y);
+            }
+        }
+        y
+    }
+
+    /// `self · other`.
+    pub fn mul(&self, other: &Mat) -> Mat {
+        assert_eq!(self.cols, other.rows);
+        let mut out = Mat::zeros(self.rows, other.cols);
+        for i in 0..self.rows {
+            for k in 0..self.cols {
+                let a = self[(i, k)];
+                if a != 0.0 {
+                    let (src, dst) = (other.row(k), &mut out.data[i * other.cols..]);
+                    axpy(a, src, &mut dst[..other.cols]);
+                }
+            }
+        }
+        out
+    }
+
+    /// `selfᵀ · self`.
+    pub fn gram(&self) -> Mat {
+        let mut g = Mat::zeros(self.cols, self.cols);
+        for r in 0..self.rows {
+            let row = self.row(r);
+            for (i, &ri) in row.iter().enumerate() {
+                if ri != 0.0 {
+                    axpy(ri, row, g.row_mut(i));
+                }
+            }
+        }
+        g
+    }
+
+    /// Largest absolute entry.
+    pub fn max_abs(&self) -> f64 {
+        self.data.iter().fold(0.0, |m, v| m.max(v.abs()))
+    }
+
+    pub fn is_finite(&self) -> bool {
+        self.data.iter().all(|v| v.is_finite())
+    }
+}
+
+impl std::ops::Index<(usize, usize)> for Mat {
+    type Output = f64;
+    fn index(&self, (i, j): (usize, usize)) -> &f64 {
+        &self.data[i * self.cols + j]
+    }
+}
+
+impl std::ops::IndexMut<(usize, usize)> for Mat {
+    fn index_mut(&mut self, (i, j): (usize, usize)) -> &mut f64 {
+        &mut self.data[i * self.cols + j]
+    }
+}
+
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// `y += a · x`.
+pub fn axpy(a: f64, x: &[f64], y: &mut [f64]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += a * xi;
+    }
+}
+
+pub fn norm_inf(x: &[f64]) -> f64 {
+    x.iter().fold(0.0, |m, v| m.max(v.abs()))
+}
+
+/// Orthonormalises `v` against the orthonormal vectors `basis` (two passes of modified
+/// Gram–Schmidt). Returns the normalised remainder, or `None` when `v` lies in their span
+/// (relative remainder below `tol`).
+fn orthonormalise(v: &[f64], basis: &[Vec<f64>], tol: f64) -> Option<Vec<f64>> {
+    let scale = norm2(v);
+    if scale == 0.0 {
+        return None;
+    }
+    let mut r = v.to_vec();
+    for _ in 0..2 {
+        for b in basis {
+            let c = dot(&r, b);
+            axpy(-c, b, &mut r);
+        }
+    }
+    let n = norm2(&r);
+    if n <= tol * scale {
+        return None;
+    }
+    r.iter_mut().for_each(|x| *x /= n);
+    Some(r)
+}
+
+pub fn norm2(x: &[f64]) -> f64 {
+    dot(x, x).sqrt()
+}
+
+/// The row space and null space of a matrix `E` (m × n), as orthonormal bases.
+#[derive(Clone, Debug)]
+pub struct RowNullSpace {
+    /// Orthonormal basis of the row space of `E`, one vector (length n) per rank.
+    pub row_basis: Vec<Vec<f64>>,
+    /// Orthonormal basis of the null space of `E`, as an `n × (n − rank)` matrix.
+    pub null_basis: Mat,
+}
+
+/// Orthonormal bases of the row space and the null space of `e`.
+///
+/// The null-space basis is obtained by orthonormalising the unit vectors against the row space
+/// in index order, so a coordinate that `e` does not touch appears in it as its own unit vector.
+pub fn row_and_null_space(e: &Mat) -> RowNullSpace {
+    const TOL: f64 = 1e-10;
+    let n = e.cols();
+    let mut row_basis: Vec<Vec<f64>> = Vec::new();
+    for i in 0..e.rows() {
+        if let Some(b) = orthonormalise(e.row(i), &row_basis, TOL) {
+            row_basis.push(b);
+        }
+    }
+    let mut all = row_basis.clone();
+    let mut null_vecs = Vec::new();
+    for j in 0..n {
+        let mut unit = vec![0.0; n];
+        unit[j] = 1.0;
+        if let Some(b) = orthonormalise(&unit, &all, 1e-8) {
+            all.push(b.clone());
+            null_vecs.push(b);
+        }
+        if all.len() == n {
+            break;
+        }
+    }
+    let mut null_basis = Mat::zeros(n, null_vecs.len());
+    for (k, v) in null_vecs.iter().enumerate() {
+        for (i, &vi) in v.iter().enumerate() {
+            null_basis[(i, k)] = vi;
+        }
+    }
+    RowNullSpace {
+        row_basis,
+        null_basis,
+    }
+}
+
+/// The Moore–Penrose pseudo-inverse `E⁺` (n × m) of `e` (m × n), from its row space:
+/// with `R` the orthonormal row basis and `C = E Rᵀ`, `E⁺ = Rᵀ (CᵀC)⁻¹ Cᵀ`.
+pub fn pseudo_inverse(e: &Mat, spaces: &RowNullSpace) -> Mat {
+    let (m, n) = (e.rows(), e.cols());
+    let r = spaces.row_basis.len();
+    if r == 0 {
+        return Mat::zeros(n, m);
+    }
+    let rt = {
+        let mut rt = Mat::zeros(n, r);
+        for (k, v) in spaces.row_basis.iter().enumerate() {
+            for (i, &vi) in v.iter().enumerate() {
+                rt[(i, k)] = vi;
+            }
+        }
+        rt
+    };
+    let c = e.mul(&rt); // m × r, full column rank
+    let ctc = c.gram(); // r × r, positive definite
+    let ctc_inv = cholesky_inverse(&ctc).expect("CᵀC is positive definite by construction");
+    rt.mul(&ctc_inv).mul(&c.transpose())
+}
+
+/// Inverse of a symmetric positive definite matrix by Cholesky; `None` if it is not.
+pub fn cholesky_inverse(a: &Mat) -> Option<Mat> {
+    let n = a.rows();
+    let l = cholesky(a)?;
+    let mut inv = Mat::zeros(n, n);
+    for j in 0..n {
+        let mut e = vec![0.0; n];
+        e[j] = 1.0;
+        let x = cholesky_solve(&l, &e);
+        for i in 0..n {
+            inv[(i, j)] = x[i];
+        }
+    }
+    Some(inv)
+}
+
+/// Lower Cholesky factor `L` with `A = L Lᵀ`; `None` when `A` is not positive definite.
+pub fn cholesky(a: &Mat) -> Option<Mat> {
+    let n = a.rows();
+    let mut l = Mat::zeros(n, n);
+    for j in 0..n {
+        let mut d = a[(j, j)];
+        for k in 0..j {
+            d -= l[(j, k)] * l[(j, k)];
+        }
+        if d <= 0.0 || !d.is_finite() {
+            return None;
+        }
+        let djj = d.sqrt();
+        l[(j, j)] = djj;
+        for i in j + 1..n {
+            let mut s = a[(i, j)];
+            for k in 0..j {
+                s -= l[(i, k)] * l[(j, k)];
+            }
+            l[(i, j)] = s / djj;
+        }
+    }
+    Some(l)
+}
+
+/// Solves `L Lᵀ x = b` given the Cholesky factor `L`.
+pub fn cholesky_solve(l: &Mat, b: &[f64]) -> Vec<f64> {
+    let n = l.rows();
+    let mut y = b.to_vec();
+    for i in 0..n {
+        for k in 0..i {
+            y[i] -= l[(i, k)] * y[k];
+        }
+        y[i] /= l[(i, i)];
+    }
+    for i in (0..n).rev() {
+        for k in i + 1..n {
+            y[i] -= l[(k, i)] * y[k];
+        }
+        y[i] /= l[(i, i)];
+    }
+    y
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn null_space_of_single_junction_row_is_the_untouched_unit_vectors() {
+        let e = Mat::from_rows(&[vec![0.0, 1.0, 0.0, 0.0]]);
+        let s = row_and_null_space(&e);
+        assert_eq!(s.row_basis.len(), 1);
+        let n = &s.null_basis;
+        assert_eq!((n.rows(), n.cols()), (4, 3));
+        let expected = Mat::from_rows(&[
+            vec![1.0, 0.0, 0.0],
+            vec![0.0, 0.0, 0.0],
+            vec![0.0, 1.0, 0.0],
+            vec![0.0, 0.0, 1.0],
+        ]);
+        assert!(
+            (0..4).all(|i| (0..3).all(|j| (n[(i, j)] - expected[(i, j)]).abs() < 1e-15)),
+            "{n:?}"
+        );
+    }
+
+    #[test]
+    fn null_basis_is_orthonormal_and_annihilated() {
+        // Two junctions sharing actuators, plus a redundant (dependent) third row.
+        let e = Mat::from_rows(&[
+            vec![1.0, -1.0, 0.0, 1.0, 0.0],
+            vec![0.0, 1.0, -1.0, 0.0, 1.0],
+            vec![1.0, 0.0, -1.0, 1.0, 1.0],
+        ]);
+        let s = row_and_null_space(&e);
+        assert_eq!(s.row_basis.len(), 2);
+        let n = &s.null_basis;
+        assert_eq!(n.cols(), 3);
+        let en = e.mul(n);
+        assert!(en.max_abs() < 1e-12);
+        let ntn = n.gram();
+        for i in 0..3 {
+            for j in 0..3 {
+                let want = if i == j { 1.0 } else { 0.0 };
+                assert!((ntn[(i, j)] - want).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn pseudo_inverse_satisfies_penrose_conditions() {
+        let e = Mat::from_rows(&[
+            vec![1.0, -1.0, 0.0, 1.0, 0.0],
+            vec![0.0, 1.0, -1.0, 0.0, 1.0],
+            vec![1.0, 0.0, -1.0, 1.0, 1.0],
+        ]);
+        let s = row_and_null_space(&e);
+        let p = pseudo_inverse(&e, &s);
+        let epe = e.mul(&p).mul(&e);
+        let pep = p.mul(&e).mul(&p);
+        for i in 0..e.rows() {
+            for j in 0..e.cols() {
+                assert!((epe[(i, j)] - e[(i, j)]).abs() < 1e-12);
+            }
+        }
+        for i in 0..p.rows() {
+            for j in 0..p.cols() {
+                assert!((pep[(i, j)] - p[(i, j)]).abs() < 1e-12);
+            }
+        }
+        // E E⁺ and E⁺ E symmetric.
+        let ep = e.mul(&p);
+        let pe = p.mul(&e);
+        assert!((0..3).all(|i| (0..3).all(|j| (ep[(i, j)] - ep[(j, i)]).abs() < 1e-12)));
+        assert!((0..5).all(|i| (0..5).all(|j| (pe[(i, j)] - pe[(j, i)]).abs() < 1e-12)));
+    }
+
+    #[test]
+    fn cholesky_solves_a_hand_checked_system() {
+        let a = Mat::from_rows(&[vec![4.0, 2.0], vec![2.0, 3.0]]);
+        let l = cholesky(&a).unwrap();
+        let x = cholesky_solve(&l, &[2.0, 5.0]);
+        // 4x + 2y = 2, 2x + 3y = 5 → x = -0.5, y = 2
+        assert!((x[0] + 0.5).abs() < 1e-14 && (x[1] - 2.0).abs() < 1e-14);
+        assert!(cholesky(&Mat::from_rows(&[vec![1.0, 2.0], vec![2.0, 1.0]])).is_none());
+    }
+}

@@ -1,0 +1,570 @@
+//! The optimal control problem over one horizon, condensed onto the blocked decision vector.
+//!
+//! Decision vector `w = [z; ξ_lo; ξ_hi]`: the reduced inputs `z` (see `blocking`) and one slack
+//! per tank, side and step. With `u = P d + N v` and `v` affine in `z`, the inputs, the predicted
+//! levels and the input increments are affine in `z`:
+//!
+//! ```text
+//! u_j      = Gu_j z + gu_j          (j = 0 … Np−1)
+//! h_{j+1}  = Gh_j z + gh_j          (levels after step j)
+//! Δu_j     = Gd_j z + gd_j          (u_{−1} = the input applied last)
+//! ```
+//!
+//! The objective is `Σ_j w_e ψ_j Ts Σ_p P_p(q_pj) + w_s ‖h_{j+1} − h_ref‖² + w_Δ ‖Δu_j‖²
+//! + Σ (linear ξ + quadratic ξ²)`; the constraints `A w ≤ b` are linear: actuator bounds, physical
+//! level bounds, the soft safety band and `ξ ≥ 0`. The matrices `G*` and `A` depend only on the
+//! problem structure ([`OcpStructure`]); the offsets and `b` on the step's data ([`OcpData`]).
+//! The junction balance holds exactly for every `w` by construction.
+
+use crate::blocking::BlockingMap;
+use crate::linalg::{self, Mat};
+use crate::model::{JunctionBalance, PumpCurve, TankDynamics};
+use crate::mpc::{SlackPenalty, Weights};
+use crate::network::Network;
+use crate::solver::qp::Constraints;
+
+/// A pump as the OCP sees it: its input index, curve and flow range.
+#[derive(Clone, Debug)]
+pub struct OcpPump {
+    pub input: usize,
+    pub curve: PumpCurve,
+    pub lo: f64,
+    pub hi: f64,
+}
+
+/// What a constraint row bounds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RowKind {
+    InputUpper { step: usize, input: usize },
+    InputLower { step: usize, input: usize },
+    LevelUpper { step: usize, tank: usize },
+    LevelLower { step: usize, tank: usize },
+    BandUpper { step: usize, tank: usize },
+    BandLower { step: usize, tank: usize },
+    SlackNonNegative { index: usize },
+}
+
+/// The structure of the OCP: sizes, affine maps and the constraint matrix.
+#[derive(Clone, Debug)]
+pub struct OcpStructure {
+    pub horizon: usize,
+    pub n_tanks: usize,
+    pub n_inputs: usize,
+    pub n_demands: usize,
+    /// Free directions per step.
+    pub n_free: usize,
+    /// Reduced inputs `z` (blocks × free directions).
+    pub n_z: usize,
+    /// All decision variables, `n_z + 2 · tanks · horizon`.
+    pub n_w: usize,
+    pub map: BlockingMap,
+    pub balance: JunctionBalance,
+    pub dynamics: TankDynamics,
+    pub pumps: Vec<OcpPump>,
+    pub weights: Weights,
+    pub slack: SlackPenalty,
+    pub sample_time_h: f64,
+    pub input_lo: Vec<f64>,
+    pub input_hi: Vec<f64>,
+    pub level_min: Vec<f64>,
+    pub level_max: Vec<f64>,
+    pub safety_min: Vec<f64>,
+    pub safety_max: Vec<f64>,
+    pub level_ref: Vec<f64>,
+    /// `Gu` (Np·nu × n_z), row `j·nu + i`.
+    pub gu: Mat,
+    /// `Gh` (Np·nt × n_z), row `j·nt + t`: level of tank t after step j.
+    pub gh: Mat,
+    /// `Gd` (Np·nu × n_z), row `j·nu + i`.
+    pub gd: Mat,
+    /// `2 (w_s GhᵀGh + w_Δ GdᵀGd)`: the exact Hessian of the quadratic parts (constant).
+    pub h_quad: Mat,
+    pub constraints: Constraints,
+    pub rows: Vec<RowKind>,
+}
+
+/// The data of one horizon starting at step `k`.
+#[derive(Clone, Debug)]
+pub struct OcpData {
+    pub start_step: usize,
+    pub level0: Vec<f64>,
+    pub u_prev: Vec<f64>,
+    /// `v_{−1} = Nᵀ u(k−1)`.
+    pub v_prev: Vec<f64>,
+    /// Demands per step (Np × nd, step-major).
+    pub demands: Vec<Vec<f64>>,
+    pub tariff: Vec<f64>,
+}
+
+/// Offsets and right-hand side derived from [`OcpData`].
+#[derive(Clone, Debug)]
+pub struct OcpInstance {
+    pub data: OcpData,
+    pub gu_off: Vec<f64>,
+    pub gh_off: Vec<f64>,
+    pub gd_off: Vec<f64>,
+    pub b: Vec<f64>,
+    /// `w_e ψ_j Ts` per step.
+    pub econ_weight: Vec<f64>,
+}
+
+/// Objective split into its terms (weighted as in the objective).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ObjectiveParts {
+    /// `w_e Σ ψ Ts P` (EUR when `w_e = 1`).
+    pub economic: f64,
+    pub safety: f64,
+    pub smoothness: f64,
+    pub slack: f64,
+}
+
+impl ObjectiveParts {
+    pub fn total(&self) -> f64 {
+        self.economic + self.safety + self.smoothness + self.slack
+    }
+}
+
+/// Scaled KKT residuals of `min f(w) s.t. A w ≤ b` at `(w, y)`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct KktResiduals {
+    /// `‖∇f + Aᵀy‖∞ / (1 + ‖∇f‖∞)`.
+    pub stationarity: f64,
+    /// `max(A w − b)₊ / (1 + ‖b‖∞)`.
+    pub primal: f64,
+    /// `max_i |y_i (b − A w)_i| / (1 + ‖∇f‖∞)`.
+    pub complementarity: f64,
+    /// `max(−y)₊ / (1 + ‖∇f‖∞)`.
+    pub dual: f64,
+}
+
+impl KktResiduals {
+    pub fn max(&self) -> f64 {
+        self.stationarity
+            .max(self.primal)
+            .max(self.complementarity)
+            .max(self.dual)
+    }
+}
+
+impl OcpStructure {
+    pub fn new(
+        network: &Network,
+        sample_time_h: f64,
+        weights: &Weights,
+        slack: &SlackPenalty,
+        map: BlockingMap,
+    ) -> Self {
+        let balance = JunctionBalance::new(network);
+        let dynamics = TankDynamics::new(network, sample_time_h);
+        let (np, nt, nu) = (map.horizon, network.n_tanks(), network.n_inputs());
+        let nv = balance.n_free();
+        let nb = map.n_blocks();
+        let n_z = nb * nv;
+        let n_w = n_z + 2 * nt * np;
+        let n = &balance.n;
+        let fn_ = dynamics.f_u.mul(n); // nt × nv: level change per unit of v
+
+        let cumulative = {
+            let mut c = map.s.clone();
+            for j in 1..np {
+                for i in 0..nb {
+                    c[(j, i)] += c[(j - 1, i)];
+                }
+            }
+            c
+        };
+        let mut gu = Mat::zeros(np * nu, n_z);
+        let mut gd = Mat::zeros(np * nu, n_z);
+        let mut gh = Mat::zeros(np * nt, n_z);
+        for j in 0..np {
+            for i in 0..nb {
+                let s = map.s[(j, i)];
+                let ds = s - if j > 0 { map.s[(j - 1, i)] } else { 0.0 };
+                let c = cumulative[(j, i)];
+                for r in 0..nv {
+                    for a in 0..nu {
+                        gu[(j * nu + a, i * nv + r)] = s * n[(a, r)];
+                        gd[(j * nu + a, i * nv + r)] = ds * n[(a, r)];
+                    }
+                    for t in 0..nt {
+                        gh[(j * nt + t, i * nv + r)] = c * fn_[(t, r)];
+                    }
+                }
+            }
+        }
+        let mut h_quad = gh.gram();
+        let gd_gram = gd.gram();
+        for i in 0..n_z {
+            for k in 0..n_z {
+                h_quad[(i, k)] =
+                    2.0 * (weights.safety * h_quad[(i, k)] + weights.smoothness * gd_gram[(i, k)]);
+            }
+        }
+
+        let pumps = network
+            .actuators
+            .iter()
+            .enumerate()
+            .filter_map(|(i, a)| {
+                a.pump_curve().map(|c| OcpPump {
+                    input: i,
+                    curve: c.clone(),
+                    lo: a.flow_min_m3h,
+                    hi: a.flow_max_m3h,
+                })
+            })
+            .collect();
+
+        let tanks = &network.tanks;
+        let mut structure = OcpStructure {
+            horizon: np,
+            n_tanks: nt,
+            n_inputs: nu,
+            n_demands: network.n_demands(),
+            n_free: nv,
+            n_z,
+            n_w,
+            map,
+            balance,
+            dynamics,
+            pumps,
+            weights: weights.clone(),
+            slack: slack.clone(),
+            sample_time_h,
+            input_lo: network.input_lower(),
+            input_hi: network.input_upper(),
+            level_min: tanks.iter().map(|t| t.level_min_m).collect(),
+            level_max: tanks.iter().map(|t| t.level_max_m).collect(),
+            safety_min: tanks.iter().map(|t| t.safety_min_m).collect(),
+            safety_max: tanks.iter().map(|t| t.safety_max_m).collect(),
+            level_ref: tanks.iter().map(|t| t.level_ref_m).collect(),
+            gu,
+            gh,
+            gd,
+            h_quad,
+            constraints: Constraints::from_rows(0, &[]),
+            rows: Vec::new(),
+        };
+        structure.build_constraints();
+        structure
+    }
+
+    /// Index in `w` of the lower (`side = 0`) or upper (`side = 1`) slack of tank `t` at step `j`.
+    pub fn slack_index(&self, side: usize, step: usize, tank: usize) -> usize {
+        self.n_z + side * self.n_tanks * self.horizon + step * self.n_tanks + tank
+    }
+
+    fn build_constraints(&mut self) {
+        let (np, nt, nu) = (self.horizon, self.n_tanks, self.n_inputs);
+        let mut rows: Vec<Vec<(usize, f64)>> = Vec::new();
+        let mut kinds = Vec::new();
+        let dense = |m: &Mat, r: usize, sign: f64| -> Vec<(usize, f64)> {
+            m.row(r)
+                .iter()
+                .enumerate()
+                .filter(|(_, v)| **v != 0.0)
+                .map(|(c, v)| (c, sign * v))
+                .collect()
+        };
+        for j in 0..np {
+            for i in 0..nu {
+                let r = j * nu + i;
+                if self.gu.row(r).iter().all(|v| v.abs() <= 1e-14) {
+                    continue; // fixed by the demands; validation checked it is within bounds
+                }
+                rows.push(dense(&self.gu, r, 1.0));
+                kinds.push(RowKind::InputUpper { step: j, input: i });
+                rows.push(dense(&self.gu, r, -1.0));
+                kinds.push(RowKind::InputLower { step: j, input: i });
+            }
+        }
+        for j in 0..np {
+            for t in 0..nt {
+                let r = j * nt + t;
+                rows.push(dense(&self.gh, r, 1.0));
+                kinds.push(RowKind::LevelUpper { step: j, tank: t });
+                rows.push(dense(&self.gh, r, -1.0));
+                kinds.push(RowKind::LevelLower { step: j, tank: t });
+                let mut lo = dense(&self.gh, r, -1.0);
+                lo.push((self.slack_index(0, j, t), -1.0));
+                rows.push(lo);
+                kinds.push(RowKind::BandLower { step: j, tank: t });
+                let mut hi = dense(&self.gh, r, 1.0);
+                hi.push((self.slack_index(1, j, t), -1.0));
+                rows.push(hi);
+                kinds.push(RowKind::BandUpper { step: j, tank: t });
+            }
+        }
+        for index in self.n_z..self.n_w {
+            rows.push(vec![(index, -1.0)]);
+            kinds.push(RowKind::SlackNonNegative { index });
+        }
+        self.constraints = Constraints::from_rows(self.n_w, &rows);
+        self.rows = kinds;
+    }
+
+    /// Offsets and right-hand side for one horizon.
+    pub fn instance(&self, data: OcpData) -> OcpInstance {
+        let (np, nt, nu) = (self.horizon, self.n_tanks, self.n_inputs);
+        let mut gu_off = vec![0.0; np * nu];
+        let mut gd_off = vec![0.0; np * nu];
+        let mut gh_off = vec![0.0; np * nt];
+        let v_part = if self.map.cumulative {
+            self.balance.n.mul_vec(&data.v_prev)
+        } else {
+            vec![0.0; nu]
+        };
+        let mut level = data.level0.clone();
+        for j in 0..np {
+            let d = &data.demands[j];
+            let mut u = self.balance.p.mul_vec(d);
+            linalg::axpy(1.0, &v_part, &mut u);
+            let prev = if j == 0 {
+                data.u_prev.clone()
+            } else {
+                gu_off[(j - 1) * nu..j * nu].to_vec()
+            };
+            for i in 0..nu {
+                gd_off[j * nu + i] = u[i] - prev[i];
+            }
+            level = self.dynamics.step(&level, &u, d);
+            gu_off[j * nu..(j + 1) * nu].copy_from_slice(&u);
+            gh_off[j * nt..(j + 1) * nt].copy_from_slice(&level);
+        }
+        let mut b = Vec::with_capacity(self.rows.len());
+        for kind in &self.rows {
+            b.push(match *kind {
+                RowKind::InputUpper { step, input } => {
+                    self.input_hi[input] - gu_off[step * nu + input]
+                }
+                RowKind::InputLower { step, input } => {
+                    gu_off[step * nu + input] - self.input_lo[input]
+                }
+                RowKind::LevelUpper { step, tank } => self.level_max[tank] - gh_off[step * nt + tank],
+                RowKind::LevelLower { step, tank } => gh_off[step * nt + tank] - self.level_min[tank],
+                RowKind::BandUpper { step, tank } => self.safety_max[tank] - gh_off[step * nt + tank],
+                RowKind::BandLower { step, tank } => gh_off[step * nt + tank] - self.safety_min[tank],
+                RowKind::SlackNonNegative { .. } => 0.0,
+            });
+        }
+        let econ_weight = data
+            .tariff
+            .iter()
+            .map(|psi| self.weights.economic * psi * self.sample_time_h)
+            .collect();
+        OcpInstance {
+            data,
+            gu_off,
+            gh_off,
+            gd_off,
+            b,
+            econ_weight,
+        }
+    }
+}
+
+impl OcpInstance {
+    /// Inputs over the horizon (Np·nu, step-major).
+    pub fn inputs(&self, s: &OcpStructure, w: &[f64]) -> Vec<f64> {
+        affine(&s.gu, &w[..s.n_z], &self.gu_off)
+    }
+
+    /// Predicted levels after each step (Np·nt, step-major).
+    pub fn levels(&self, s: &OcpStructure, w: &[f64]) -> Vec<f64> {
+        affine(&s.gh, &w[..s.n_z], &self.gh_off)
+    }
+
+    fn pump_flow(&self, s: &OcpStructure, z: &[f64], step: usize, pump: &OcpPump) -> f64 {
+        let r = step * s.n_inputs + pump.input;
+        linalg::dot(s.gu.row(r), z) + self.gu_off[r]
+    }
+
+    pub fn objective_parts(&self, s: &OcpStructure, w: &[f64]) -> ObjectiveParts {
+        let z = &w[..s.n_z];
+        let mut parts = ObjectiveParts::default();
+        for j in 0..s.horizon {
+            for p in &s.pumps {
+                let q = self.pump_flow(s, z, j, p);
+                parts.economic += self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).value;
+            }
+        }
+        let levels = self.levels(s, w);
+        for (idx, h) in levels.iter().enumerate() {
+            let e = h - s.level_ref[idx % s.n_tanks];
+            parts.safety += s.weights.safety * e * e;
+        }
+        let du = affine(&s.gd, z, &self.gd_off);
+        parts.smoothness = s.weights.smoothness * linalg::dot(&du, &du);
+        for &xi in &w[s.n_z..] {
+            parts.slack += s.slack.linear * xi + s.slack.quadratic * xi * xi;
+        }
+        parts
+    }
+
+    pub fn objective(&self, s: &OcpStructure, w: &[f64]) -> f64 {
+        self.objective_parts(s, w).total()
+    }
+
+    /// Gradient of the objective.
+    pub fn gradient(&self, s: &OcpStructure, w: &[f64]) -> Vec<f64> {
+        let z = &w[..s.n_z];
+        let mut g = vec![0.0; s.n_w];
+        {
+            let gz = &mut g[..s.n_z];
+            for j in 0..s.horizon {
+                for p in &s.pumps {
+                    let q = self.pump_flow(s, z, j, p);
+                    let d1 = p.curve.power_kw_extended(q, p.lo, p.hi).d1;
+                    linalg::axpy(
+                        self.econ_weight[j] * d1,
+                        s.gu.row(j * s.n_inputs + p.input),
+                        gz,
+                    );
+                }
+            }
+            let mut e = self.levels(s, w);
+            for (idx, v) in e.iter_mut().enumerate() {
+                *v = 2.0 * s.weights.safety * (*v - s.level_ref[idx % s.n_tanks]);
+            }
+            linalg::axpy(1.0, &s.gh.tmul_vec(&e), gz);
+            let mut du = affine(&s.gd, z, &self.gd_off);
+            du.iter_mut().for_each(|v| *v *= 2.0 * s.weights.smoothness);
+            linalg::axpy(1.0, &s.gd.tmul_vec(&du), gz);
+        }
+        for i in s.n_z..s.n_w {
+            g[i] = s.slack.linear + 2.0 * s.slack.quadratic * w[i];
+        }
+        g
+    }
+
+    /// The QP Hessian at `w`, positive definite by construction. It is the exact Hessian of the
+    /// quadratic terms plus the pump power's curvature `Σ c_j P''(q) g gᵀ`, where the negative
+    /// curvature is kept as far as the sum stays positive definite: fully when it does (then the
+    /// model is exact and SQP converges fast), else scaled by 1/2, 1/4, … and finally dropped (a
+    /// convexification). Negative curvature of a pump sitting at a flow bound is dropped at once,
+    /// as it lies along an active constraint. `regularization` is added to the diagonal of the `z`
+    /// block. Returns the diagonal of the slack block; the dense `z` block goes to `h_dense`.
+    pub fn convexified_hessian(
+        &self,
+        s: &OcpStructure,
+        w: &[f64],
+        regularization: f64,
+        h_dense: &mut Mat,
+    ) -> Vec<f64> {
+        let z = &w[..s.n_z];
+        h_dense.clone_from(&s.h_quad);
+        let mut negative = Mat::zeros(s.n_z, s.n_z);
+        let mut any_negative = false;
+        for j in 0..s.horizon {
+            for p in &s.pumps {
+                let q = self.pump_flow(s, z, j, p);
+                let d2 = p.curve.power_kw_extended(q, p.lo, p.hi).d2;
+                let at_bound = (q - p.lo).abs().min((p.hi - q).abs()) <= 1e-6 * (p.hi - p.lo);
+                let c = self.econ_weight[j] * d2;
+                let target = if c > 0.0 {
+                    &mut *h_dense
+                } else if c < 0.0 && !at_bound {
+                    any_negative = true;
+                    &mut negative
+                } else {
+                    continue;
+                };
+                let row = s.gu.row(j * s.n_inputs + p.input);
+                for (a, &ra) in row.iter().enumerate() {
+                    if ra != 0.0 {
+                        linalg::axpy(c * ra, row, target.row_mut(a));
+                    }
+                }
+            }
+        }
+        for i in 0..s.n_z {
+            h_dense[(i, i)] += regularization;
+        }
+        if any_negative {
+            let mut theta = 1.0;
+            let mut trial = h_dense.clone();
+            for _ in 0..4 {
+                for i in 0..s.n_z {
+                    for k in 0..s.n_z {
+                        trial[(i, k)] = h_dense[(i, k)] + theta * negative[(i, k)];
+                    }
+                }
+                // Keep a margin so the QP stays well conditioned.
+                for i in 0..s.n_z {
+                    trial[(i, i)] -= 1e-9 * (1.0 + h_dense[(i, i)].abs());
+                }
+                if linalg::cholesky(&trial).is_some() {
+                    for i in 0..s.n_z {
+                        trial[(i, i)] += 1e-9 * (1.0 + h_dense[(i, i)].abs());
+                    }
+                    std::mem::swap(h_dense, &mut trial);
+                    break;
+                }
+                theta *= 0.5;
+            }
+        }
+        vec![2.0 * s.slack.quadratic; s.n_w - s.n_z]
+    }
+
+    /// `max(A w − b)₊`, the largest constraint violation.
+    pub fn violation(&self, s: &OcpStructure, w: &[f64]) -> f64 {
+        let aw = s.constraints.mul(w);
+        aw.iter()
+            .zip(&self.b)
+            .fold(0.0, |m, (a, b)| m.max(a - b))
+    }
+
+    /// `Σ (A w − b)₊`, the ℓ1 constraint violation of the merit function.
+    pub fn violation_l1(&self, s: &OcpStructure, w: &[f64]) -> f64 {
+        let aw = s.constraints.mul(w);
+        aw.iter()
+            .zip(&self.b)
+            .map(|(a, b)| (a - b).max(0.0))
+            .sum()
+    }
+
+    pub fn kkt_residuals(&self, s: &OcpStructure, w: &[f64], y: &[f64]) -> KktResiduals {
+        let g = self.gradient(s, w);
+        let gscale = 1.0 + linalg::norm_inf(&g);
+        let aty = s.constraints.tmul(y);
+        let stat: Vec<f64> = g.iter().zip(&aty).map(|(a, b)| a + b).collect();
+        let aw = s.constraints.mul(w);
+        let mut primal: f64 = 0.0;
+        let mut comp: f64 = 0.0;
+        let mut dual: f64 = 0.0;
+        for i in 0..aw.len() {
+            let gap = self.b[i] - aw[i];
+            primal = primal.max(-gap);
+            comp = comp.max((y[i] * gap).abs());
+            dual = dual.max(-y[i]);
+        }
+        KktResiduals {
+            stationarity: linalg::norm_inf(&stat) / gscale,
+            primal: primal.max(0.0) / (1.0 + linalg::norm_inf(&self.b)),
+            complementarity: comp / gscale,
+            dual: dual.max(0.0) / gscale,
+        }
+    }
+
+    /// The decision vector for reduced inputs `z`, with each slack at its optimal value for those
+    /// inputs (the band violation, or zero).
+    pub fn with_optimal_slacks(&self, s: &OcpStructure, z: &[f64]) -> Vec<f64> {
+        let mut w = vec![0.0; s.n_w];
+        w[..s.n_z].copy_from_slice(z);
+        let levels = self.levels(s, &w);
+        for j in 0..s.horizon {
+            for t in 0..s.n_tanks {
+                let h = levels[j * s.n_tanks + t];
+                w[s.slack_index(0, j, t)] = (s.safety_min[t] - h).max(0.0);
+                w[s.slack_index(1, j, t)] = (h - s.safety_max[t]).max(0.0);
+            }
+        }
+        w
+    }
+}
+
+fn affine(m: &Mat, z: &[f64], off: &[f64]) -> Vec<f64> {
+    let mut out = m.mul_vec(z);
+    linalg::axpy(1.0, off, &mut out);
+    out
+}

@@ -1,0 +1,28 @@
+//! What a solve reports besides its solution.
+
+use super::result::SqpStatus;
+use super::settings::StartPoint;
+
+/// The outcome of the SQP from one starting point.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct StartReport {
+    pub start: StartPoint,
+    pub status: SqpStatus,
+    pub objective: f64,
+    pub iterations: usize,
+    pub kkt_residual: f64,
+}
+
+/// Counters of a (multi-start) solve.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct SqpInfo {
+    /// SQP iterations summed over all starts.
+    pub iterations: usize,
+    /// QP (interior-point) iterations summed over all SQP iterations.
+    pub qp_iterations: usize,
+    /// Wall time of the whole solve [s].
+    pub solve_time_s: f64,
+    pub starts: Vec<StartReport>,
+    /// Why the solve failed, when it did.
+    pub message: Option<String>,
+}

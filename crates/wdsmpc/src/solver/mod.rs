@@ -1,0 +1,19 @@
+//! The SQP method for the OCP and its QP backend.
+//!
+//! One file per piece, as in Clarabel's solver layout: [`settings`], [`workspace`] (what is
+//! allocated once per problem structure and reused), [`info`] (what a solve reports),
+//! [`result`] (status and solution), [`sqp`] (the iteration itself) and [`qp`] (the subproblem
+//! and the Clarabel backend).
+
+pub mod info;
+pub mod qp;
+pub mod result;
+pub mod settings;
+pub mod sqp;
+pub mod workspace;
+
+pub use info::{SqpInfo, StartReport};
+pub use result::{SqpResult, SqpStatus};
+pub use settings::{QpBackend, QpSettings, SqpSettings, StartPoint};
+pub use sqp::{solve, solve_from};
+pub use workspace::SqpWorkspace;

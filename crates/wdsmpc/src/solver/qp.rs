@@ -1,0 +1,327 @@
+//! QP subproblems and their backend.
+//!
+//! The SQP subproblem is `min ½ wᵀ H w + qᵀ w  s.t.  A w ≤ b` where `H` is dense on the first
+//! `n_dense` variables (the blocked inputs) and diagonal on the rest (the slacks), and `A` is fixed
+//! for a problem structure. [`ClarabelQp`] keeps one Clarabel solver for the structure and only
+//! overwrites `H`, `q` and `b` between solves, so the KKT pattern and its symbolic factorisation
+//! are reused across SQP iterations and MPC steps.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus,
+    SupportedConeT,
+};
+
+use super::settings::QpSettings;
+use crate::linalg::{self, Mat};
+use crate::model::JunctionBalance;
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum QpStatus {
+    Solved,
+    /// Solved to Clarabel's reduced accuracy.
+    AlmostSolved,
+    Infeasible,
+    Failed(String),
+}
+
+impl QpStatus {
+    pub fn is_solved(&self) -> bool {
+        matches!(self, QpStatus::Solved | QpStatus::AlmostSolved)
+    }
+}
+
+/// The solution of one QP: primal `x`, multipliers `y ≥ 0` of `A x ≤ b` (so that
+/// `H x + q + Aᵀ y = 0` at optimality), and the backend's iteration count.
+#[derive(Clone, Debug)]
+pub struct QpOutcome {
+    pub status: QpStatus,
+    pub x: Vec<f64>,
+    pub y: Vec<f64>,
+    pub iterations: u32,
+}
+
+/// A QP backend for problems of one fixed structure (sizes and constraint matrix).
+pub trait QpSolver {
+    /// Solves `min ½ xᵀ H x + qᵀ x s.t. A x ≤ b` with `H = blockdiag(h_dense, diag(h_diag))`.
+    fn solve(&mut self, h_dense: &Mat, h_diag: &[f64], q: &[f64], b: &[f64]) -> QpOutcome;
+}
+
+/// The constraint matrix of a structure, in compressed sparse column form.
+#[derive(Clone, Debug)]
+pub struct Constraints {
+    pub a: CscMatrix<f64>,
+}
+
+impl Constraints {
+    /// Builds `A` (m × n) from dense rows, dropping exact zeros.
+    pub fn from_rows(n: usize, rows: &[Vec<(usize, f64)>]) -> Self {
+        let mut cols: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
+        for (r, row) in rows.iter().enumerate() {
+            for &(c, v) in row {
+                if v != 0.0 {
+                    cols[c].push((r, v));
+                }
+            }
+        }
+        let mut colptr = Vec::with_capacity(n + 1);
+        let (mut rowval, mut nzval) = (Vec::new(), Vec::new());
+        colptr.push(0);
+        for col in &cols {
+            for &(r, v) in col {
+                rowval.push(r);
+                nzval.push(v);
+            }
+            colptr.push(rowval.len());
+        }
+        Constraints {
+            a: CscMatrix::new(rows.len(), n, colptr, rowval, nzval),
+        }
+    }
+
+    pub fn n_rows(&self) -> usize {
+        self.a.m
+    }
+
+    /// `A x`.
+    pub fn mul(&self, x: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; self.a.m];
+        for c in 0..self.a.n {
+            for k in self.a.colptr[c]..self.a.colptr[c + 1] {
+                out[self.a.rowval[k]] += self.a.nzval[k] * x[c];
+            }
+        }
+        out
+    }
+
+    /// `Aᵀ y`.
+    pub fn tmul(&self, y: &[f64]) -> Vec<f64> {
+        (0..self.a.n)
+            .map(|c| {
+                (self.a.colptr[c]..self.a.colptr[c + 1])
+                    .map(|k| self.a.nzval[k] * y[self.a.rowval[k]])
+                    .sum()
+            })
+            .collect()
+    }
+}
+
+fn clarabel_settings(qp: &QpSettings) -> DefaultSettings<f64> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .input_sparse_dropzeros(false)
+        .max_iter(qp.max_iterations)
+        .tol_gap_abs(qp.tolerance)
+        .tol_gap_rel(qp.tolerance)
+        .tol_feas(qp.tolerance)
+        .build()
+        .expect("valid Clarabel settings")
+}
+
+/// Clarabel behind [`QpSolver`], created at the first solve and updated in place afterwards.
+pub struct ClarabelQp {
+    n_dense: usize,
+    n: usize,
+    constraints: Constraints,
+    settings: QpSettings,
+    solver: Option<DefaultSolver<f64>>,
+    p_values: Vec<f64>,
+}
+
+impl ClarabelQp {
+    pub fn new(n_dense: usize, n: usize, constraints: Constraints, settings: QpSettings) -> Self {
+        ClarabelQp {
+            n_dense,
+            n,
+            constraints,
+            settings,
+            solver: None,
+            p_values: Vec::new(),
+        }
+    }
+
+    /// Upper triangle of `H` in CSC order: dense columns first, then the diagonal.
+    fn fill_p_values(&mut self, h_dense: &Mat, h_diag: &[f64]) {
+        self.p_values.clear();
+        for c in 0..self.n_dense {
+            for r in 0..=c {
+                self.p_values.push(h_dense[(r, c)]);
+            }
+        }
+        self.p_values.extend_from_slice(h_diag);
+    }
+
+    fn p_matrix(&self) -> CscMatrix<f64> {
+        let mut colptr = vec![0];
+        let mut rowval = Vec::with_capacity(self.p_values.len());
+        for c in 0..self.n {
+            if c < self.n_dense {
+                rowval.extend(0..=c);
+            } else {
+                rowval.push(c);
+            }
+            colptr.push(rowval.len());
+        }
+        CscMatrix::new(self.n, self.n, colptr, rowval, self.p_values.clone())
+    }
+}
+
+impl QpSolver for ClarabelQp {
+    fn solve(&mut self, h_dense: &Mat, h_diag: &[f64], q: &[f64], b: &[f64]) -> QpOutcome {
+        self.fill_p_values(h_dense, h_diag);
+        if self.solver.is_none() {
+            let cones = [SupportedConeT::NonnegativeConeT(self.constraints.n_rows())];
+            match DefaultSolver::new(
+                &self.p_matrix(),
+                q,
+                &self.constraints.a,
+                b,
+                &cones,
+                clarabel_settings(&self.settings),
+            ) {
+                Ok(s) => self.solver = Some(s),
+                Err(e) => return failed(format!("Clarabel setup failed: {e}"), self.n),
+            }
+        } else {
+            let solver = self.solver.as_mut().expect("checked above");
+            if let Err(e) = solver
+                .update_P(&self.p_values)
+                .and_then(|_| solver.update_q(&q.to_vec()))
+                .and_then(|_| solver.update_b(&b.to_vec()))
+            {
+                return failed(format!("Clarabel data update failed: {e}"), self.n);
+            }
+        }
+        let solver = self.solver.as_mut().expect("set above");
+        solver.solve();
+        outcome(solver)
+    }
+}
+
+fn failed(msg: String, n: usize) -> QpOutcome {
+    QpOutcome {
+        status: QpStatus::Failed(msg),
+        x: vec![0.0; n],
+        y: Vec::new(),
+        iterations: 0,
+    }
+}
+
+fn outcome(solver: &DefaultSolver<f64>) -> QpOutcome {
+    let sol = &solver.solution;
+    let status = match sol.status {
+        SolverStatus::Solved => QpStatus::Solved,
+        SolverStatus::AlmostSolved => QpStatus::AlmostSolved,
+        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+            QpStatus::Infeasible
+        }
+        other => QpStatus::Failed(format!("Clarabel: {other:?}")),
+    };
+    let finite = sol.x.iter().chain(&sol.z).all(|v| v.is_finite());
+    QpOutcome {
+        status: if status.is_solved() && !finite {
+            QpStatus::Failed("Clarabel returned non-finite values".into())
+        } else {
+            status
+        },
+        x: sol.x.clone(),
+        y: sol.z.clone(),
+        iterations: sol.iterations,
+    }
+}
+
+/// Solves a small one-off QP `min ½ xᵀ diag(p_diag) x + qᵀ x s.t. A x ≤ b` (P may be zero).
+fn solve_small(p_diag: &[f64], q: &[f64], rows: &[Vec<(usize, f64)>], b: &[f64]) -> QpOutcome {
+    let n = q.len();
+    let a = Constraints::from_rows(n, rows);
+    let p = {
+        let (mut colptr, mut rowval, mut nz) = (vec![0], Vec::new(), Vec::new());
+        for (c, &v) in p_diag.iter().enumerate() {
+            if v != 0.0 {
+                rowval.push(c);
+                nz.push(v);
+            }
+            colptr.push(rowval.len());
+        }
+        if p_diag.is_empty() {
+            colptr = vec![0; n + 1];
+        }
+        CscMatrix::new(n, n, colptr, rowval, nz)
+    };
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .build()
+        .expect("valid Clarabel settings");
+    let cones = [SupportedConeT::NonnegativeConeT(rows.len())];
+    match DefaultSolver::new(&p, q, &a.a, b, &cones, settings) {
+        Ok(mut s) => {
+            s.solve();
+            outcome(&s)
+        }
+        Err(e) => failed(format!("Clarabel setup failed: {e}"), n),
+    }
+}
+
+/// Box rows `lo ≤ P d + N v ≤ hi` in the free coordinates `v`, as `A v ≤ b`.
+fn balance_box_rows(
+    balance: &JunctionBalance,
+    d: &[f64],
+    lo: &[f64],
+    hi: &[f64],
+) -> (Vec<Vec<(usize, f64)>>, Vec<f64>) {
+    let pd = balance.p.mul_vec(d);
+    let nv = balance.n_free();
+    let (mut rows, mut b) = (Vec::new(), Vec::new());
+    for i in 0..pd.len() {
+        let coeffs: Vec<(usize, f64)> = (0..nv).map(|c| (c, balance.n[(i, c)])).collect();
+        rows.push(coeffs.clone());
+        b.push(hi[i] - pd[i]);
+        rows.push(coeffs.iter().map(|&(c, v)| (c, -v)).collect());
+        b.push(pd[i] - lo[i]);
+    }
+    (rows, b)
+}
+
+/// Whether some `u` in `[lo, hi]` satisfies `E u + Λ d = 0` (a small LP on the free coordinates).
+pub fn balance_is_feasible(balance: &JunctionBalance, d: &[f64], lo: &[f64], hi: &[f64]) -> bool {
+    let pd = balance.p.mul_vec(d);
+    let scale = 1.0 + linalg::norm_inf(d);
+    if balance.residual(&pd, d) > 1e-9 * scale {
+        return false; // dependent junction rows that contradict each other
+    }
+    let nv = balance.n_free();
+    if nv == 0 {
+        return (0..pd.len()).all(|i| pd[i] >= lo[i] - 1e-9 * scale && pd[i] <= hi[i] + 1e-9 * scale);
+    }
+    let (rows, b) = balance_box_rows(balance, d, lo, hi);
+    solve_small(&[], &vec![0.0; nv], &rows, &b).status.is_solved()
+}
+
+/// The input closest to `target` (Euclidean) that meets the junction balance for `d` and the
+/// bounds; `None` when there is none.
+pub fn project_input(
+    balance: &JunctionBalance,
+    d: &[f64],
+    target: &[f64],
+    lo: &[f64],
+    hi: &[f64],
+) -> Option<Vec<f64>> {
+    let pd = balance.p.mul_vec(d);
+    let nv = balance.n_free();
+    if nv == 0 {
+        return balance_is_feasible(balance, d, lo, hi).then_some(pd);
+    }
+    // ‖P d + N v − t‖² = ‖v − Nᵀ(t − P d)‖² + const, as N is orthonormal.
+    let diff: Vec<f64> = target.iter().zip(&pd).map(|(t, p)| t - p).collect();
+    let centre = balance.n.tmul_vec(&diff);
+    let q: Vec<f64> = centre.iter().map(|c| -c).collect();
+    let (rows, b) = balance_box_rows(balance, d, lo, hi);
+    let out = solve_small(&vec![1.0; nv], &q, &rows, &b);
+    if !out.status.is_solved() {
+        return None;
+    }
+    // Not clipped: clipping would break the balance; the interior point meets the bounds to
+    // its tolerance.
+    Some(balance.input(d, &out.x))
+}

@@ -1,0 +1,142 @@
+//! Settings of the SQP method and of its QP backend: plain data with defaults, read from the
+//! `[controller.solver]` table of a configuration.
+
+use serde::{Deserialize, Serialize};
+
+/// Where an SQP solve starts from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StartPoint {
+    /// The previous step's plan shifted by one step (the previous input held when there is none).
+    Warm,
+    /// The previous input held over the whole horizon.
+    Hold,
+    /// Every actuator at the middle of its range, projected onto the junction balance.
+    Midrange,
+}
+
+impl StartPoint {
+    pub fn name(self) -> &'static str {
+        match self {
+            StartPoint::Warm => "warm",
+            StartPoint::Hold => "hold",
+            StartPoint::Midrange => "midrange",
+        }
+    }
+}
+
+/// Which QP solver solves the SQP subproblems.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum QpBackend {
+    /// Clarabel's interior-point method (pure Rust), reused across iterations and steps.
+    #[default]
+    Clarabel,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct QpSettings {
+    pub backend: QpBackend,
+    /// Clarabel's gap and feasibility tolerances.
+    pub tolerance: f64,
+    pub max_iterations: u32,
+}
+
+impl Default for QpSettings {
+    fn default() -> Self {
+        QpSettings {
+            backend: QpBackend::Clarabel,
+            tolerance: 1e-9,
+            max_iterations: 200,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SqpSettings {
+    /// Stop when the scaled KKT residual (stationarity, primal feasibility, complementarity) is
+    /// below this.
+    pub kkt_tolerance: f64,
+    /// SQP iterations allowed per start.
+    pub max_iterations: usize,
+    /// Halvings of the step allowed in the line search.
+    pub max_backtracks: usize,
+    /// Sufficient-decrease constant of the Armijo test.
+    pub armijo: f64,
+    /// Added to the diagonal of the decision block of the QP Hessian.
+    pub hessian_regularization: f64,
+    /// Starting points tried at every solve; the best converged result is kept.
+    pub starts: Vec<StartPoint>,
+    pub qp: QpSettings,
+}
+
+impl Default for SqpSettings {
+    fn default() -> Self {
+        SqpSettings {
+            kkt_tolerance: 1e-6,
+            max_iterations: 50,
+            max_backtracks: 30,
+            armijo: 1e-4,
+            hessian_regularization: 1e-8,
+            starts: vec![StartPoint::Warm, StartPoint::Midrange],
+            qp: QpSettings::default(),
+        }
+    }
+}
+
+impl SqpSettings {
+    /// Checks every field; the error names the field, its value and what is accepted.
+    pub fn validate(&self) -> Result<(), (String, String, String)> {
+        let bad = |f: &str, v: String, e: &str| Err((f.to_string(), v, e.to_string()));
+        let positive = |x: f64| x.is_finite() && x > 0.0;
+        if !positive(self.kkt_tolerance) || self.kkt_tolerance >= 1.0 {
+            return bad(
+                "kkt_tolerance",
+                self.kkt_tolerance.to_string(),
+                "a finite number in (0, 1)",
+            );
+        }
+        if self.max_iterations == 0 {
+            return bad("max_iterations", "0".into(), "an integer >= 1");
+        }
+        if !(self.armijo.is_finite() && self.armijo > 0.0 && self.armijo < 0.5) {
+            return bad("armijo", self.armijo.to_string(), "a number in (0, 0.5)");
+        }
+        if !(self.hessian_regularization.is_finite() && self.hessian_regularization >= 0.0) {
+            return bad(
+                "hessian_regularization",
+                self.hessian_regularization.to_string(),
+                "a finite number >= 0",
+            );
+        }
+        if self.starts.is_empty() {
+            return bad(
+                "starts",
+                "[]".into(),
+                "at least one of \"warm\", \"hold\", \"midrange\"",
+            );
+        }
+        for (i, s) in self.starts.iter().enumerate() {
+            if self.starts[..i].contains(s) {
+                return bad(
+                    "starts",
+                    format!("{:?}", self.starts.iter().map(|s| s.name()).collect::<Vec<_>>()),
+                    "each starting point at most once",
+                );
+            }
+        }
+        if !positive(self.qp.tolerance) || self.qp.tolerance >= 1e-3 {
+            return bad(
+                "qp.tolerance",
+                self.qp.tolerance.to_string(),
+                "a finite number in (0, 1e-3)",
+            );
+        }
+        if self.qp.max_iterations == 0 {
+            return bad("qp.max_iterations", "0".into(), "an integer >= 1");
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,173 @@
+//! Sequential quadratic programming for the OCP.
+//!
+//! The constraints are linear, so each QP subproblem has the true feasible set; only the pump
+//! power is nonlinear. Each iteration: linearise (gradient, convexified Hessian) → build the QP
+//! in `w` → solve it → line search on the ℓ1 merit `f + μ Σ (A w − b)₊` → update → test the
+//! scaled KKT residual at the new point with the QP's multipliers. From several starting
+//! points, the best converged result is kept.
+
+use std::time::Instant;
+
+use super::info::{SqpInfo, StartReport};
+use super::result::{SqpResult, SqpStatus};
+use super::settings::{SqpSettings, StartPoint};
+use super::workspace::SqpWorkspace;
+use crate::linalg;
+use crate::ocp::{OcpInstance, OcpStructure};
+use crate::solver::qp::QpStatus;
+
+/// Runs the SQP from one starting point `w0`.
+pub fn solve_from(
+    s: &OcpStructure,
+    inst: &OcpInstance,
+    w0: &[f64],
+    start: StartPoint,
+    settings: &SqpSettings,
+    ws: &mut SqpWorkspace,
+) -> SqpResult {
+    let mut w = w0.to_vec();
+    let mut y = vec![0.0; s.constraints.n_rows()];
+    let mut mu: f64 = 1.0;
+    let mut info = SqpInfo::default();
+    let mut status = SqpStatus::MaxIterations;
+    let mut kkt = inst.kkt_residuals(s, &w, &y);
+    let mut bw = vec![0.0; s.n_w];
+    for _ in 0..settings.max_iterations {
+        info.iterations += 1;
+        // Linearise.
+        let g = inst.gradient(s, &w);
+        let h_diag = inst.convexified_hessian(s, &w, settings.hessian_regularization, &mut ws.h_dense);
+        // QP in w: min ½ wᵀBw + (g − B w_k)ᵀw s.t. A w ≤ b.
+        bw[..s.n_z].copy_from_slice(&ws.h_dense.mul_vec(&w[..s.n_z]));
+        for (i, hd) in h_diag.iter().enumerate() {
+            bw[s.n_z + i] = hd * w[s.n_z + i];
+        }
+        let q: Vec<f64> = g.iter().zip(&bw).map(|(g, b)| g - b).collect();
+        let qp = ws.qp.solve(&ws.h_dense, &h_diag, &q, &inst.b);
+        info.qp_iterations += qp.iterations as usize;
+        match &qp.status {
+            QpStatus::Solved | QpStatus::AlmostSolved => {}
+            QpStatus::Infeasible => {
+                status = SqpStatus::Infeasible;
+                info.message = Some("QP subproblem infeasible".into());
+                break;
+            }
+            QpStatus::Failed(msg) => {
+                status = SqpStatus::QpFailed;
+                info.message = Some(msg.clone());
+                break;
+            }
+        }
+        let d: Vec<f64> = qp.x.iter().zip(&w).map(|(x, w)| x - w).collect();
+        // Line search on the ℓ1 merit function.
+        mu = mu.max(1.1 * linalg::norm_inf(&qp.y));
+        let viol = inst.violation_l1(s, &w);
+        let phi0 = inst.objective(s, &w) + mu * viol;
+        let slope = linalg::dot(&g, &d) - mu * viol;
+        let mut alpha = 1.0;
+        let mut accepted = None;
+        for _ in 0..=settings.max_backtracks {
+            let trial: Vec<f64> = w.iter().zip(&d).map(|(w, d)| w + alpha * d).collect();
+            let phi = inst.objective(s, &trial) + mu * inst.violation_l1(s, &trial);
+            if phi.is_finite() && phi <= phi0 + settings.armijo * alpha * slope.min(0.0) {
+                accepted = Some(trial);
+                break;
+            }
+            alpha *= 0.5;
+        }
+        let Some(next) = accepted else {
+            status = SqpStatus::LineSearchFailed;
+            info.message = Some(format!(
+                "no sufficient decrease after {} halvings (directional derivative {slope:.3e})",
+                settings.max_backtracks
+            ));
+            break;
+        };
+        // Update.
+        w = next;
+        for (yi, qi) in y.iter_mut().zip(&qp.y) {
+            *yi += alpha * (qi - *yi);
+        }
+        // Test convergence at the new point.
+        kkt = inst.kkt_residuals(s, &w, &y);
+        if std::env::var_os("WDSMPC_TRACE").is_some() {
+            eprintln!("it {} alpha {alpha} |d| {:.3e} f {:.6} kkt {:?} qpit {}", info.iterations, linalg::norm_inf(&d), inst.objective(s,&w), kkt, qp.iterations);
+        }
+        if kkt.max() <= settings.kkt_tolerance {
+            status = SqpStatus::Converged;
+            break;
+        }
+    }
+    if !w.iter().all(|v| v.is_finite()) {
+        status = SqpStatus::QpFailed;
+        info.message = Some("non-finite iterate".into());
+    }
+    let parts = inst.objective_parts(s, &w);
+    let violation = inst.violation(s, &w);
+    info.starts.push(StartReport {
+        start,
+        status,
+        objective: parts.total(),
+        iterations: info.iterations,
+        kkt_residual: kkt.max(),
+    });
+    SqpResult {
+        status,
+        objective: parts.total(),
+        parts,
+        kkt,
+        violation,
+        start,
+        w,
+        y,
+        info,
+    }
+}
+
+/// Runs the SQP from every starting point and keeps the best: converged results first, then the
+/// lowest objective. The returned info sums the counters of all starts.
+pub fn solve(
+    s: &OcpStructure,
+    inst: &OcpInstance,
+    starts: &[(StartPoint, Vec<f64>)],
+    settings: &SqpSettings,
+    ws: &mut SqpWorkspace,
+) -> SqpResult {
+    assert!(!starts.is_empty(), "at least one start");
+    let clock = Instant::now();
+    let mut best: Option<SqpResult> = None;
+    let mut total = SqpInfo::default();
+    for (start, w0) in starts {
+        let r = solve_from(s, inst, w0, *start, settings, ws);
+        total.iterations += r.info.iterations;
+        total.qp_iterations += r.info.qp_iterations;
+        total.starts.extend(r.info.starts.iter().cloned());
+        if total.message.is_none() {
+            total.message.clone_from(&r.info.message);
+        }
+        let better = match &best {
+            None => true,
+            Some(b) => rank(&r) < rank(b),
+        };
+        if better {
+            best = Some(r);
+        }
+    }
+    let mut best = best.expect("one start at least");
+    total.solve_time_s = clock.elapsed().as_secs_f64();
+    if best.status == SqpStatus::Converged {
+        total.message = None;
+    }
+    best.info = total;
+    best
+}
+
+/// Ordering key: converged before not, then lower objective.
+fn rank(r: &SqpResult) -> (u8, f64) {
+    let class = match r.status {
+        SqpStatus::Converged => 0,
+        SqpStatus::MaxIterations | SqpStatus::LineSearchFailed => 1,
+        SqpStatus::Infeasible | SqpStatus::QpFailed => 2,
+    };
+    (class, if r.objective.is_finite() { r.objective } else { f64::INFINITY })
+}
