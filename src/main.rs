@@ -1,0 +1,590 @@
+//! `wdsmpc`: the command line over the `wdsmpc` library.
+
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use wdsmpc::metrics::{self, StrategySummary};
+use wdsmpc::mpc::Mpc;
+use wdsmpc::sim::{self, ClosedLoopResult};
+use wdsmpc::solver::StartPoint;
+use wdsmpc::{config, output, Problem, Strategy};
+
+#[derive(Parser)]
+#[command(
+    name = "wdsmpc",
+    version,
+    about = "Economic MPC with move blocking for water distribution systems",
+    long_about = "Economic model predictive control of water distribution systems: pump and valve \
+                  schedules against a time-varying tariff, with move blocking (ib, dib, idib) to \
+                  cut the solve time. Without --config, the embedded reference problem is used."
+)]
+struct Cli {
+    /// Configuration file (TOML); default: the embedded reference problem.
+    #[arg(long, global = true, value_name = "FILE")]
+    config: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the embedded default configuration (the reference problem) as TOML.
+    DefaultConfig,
+    /// Validate a configuration and print what it contains.
+    Validate,
+    /// Run the closed loop with one strategy and write DIR/<strategy>.csv and DIR/summary.json.
+    Run {
+        /// none, ib, dib or idib; default: the configuration's strategy.
+        #[arg(long)]
+        strategy: Option<String>,
+        #[arg(long, default_value = "out", value_name = "DIR")]
+        out: PathBuf,
+    },
+    /// Run the closed loop with several strategies, print the comparison table and write
+    /// DIR/summary.json and one DIR/<strategy>.csv per strategy.
+    Compare {
+        /// Comma-separated strategies; `none` is added when missing (it is the reference).
+        #[arg(long, default_value = "none,ib,dib,idib")]
+        strategies: String,
+        #[arg(long, default_value = "out", value_name = "DIR")]
+        out: PathBuf,
+    },
+    /// Solve the single OCP an operator would ask for now and print it as JSON.
+    Plan {
+        /// Hour of the scenario the plan starts at (a multiple of the sample time).
+        #[arg(long)]
+        hour: f64,
+        /// Measured levels, e.g. T1=2.8,T2=3.2; default: the scenario's initial levels.
+        #[arg(long)]
+        levels: Option<String>,
+        /// Inputs applied in the previous step, e.g. V1=40,V2=110,P1=90,P2=60;
+        /// default: the scenario's input_prev_m3h.
+        #[arg(long)]
+        prev: Option<String>,
+        /// none, ib, dib or idib; default: the configuration's strategy.
+        #[arg(long)]
+        strategy: Option<String>,
+    },
+    /// Time one MPC step of each strategy, warm-started in the closed loop and cold, and the
+    /// cost of the extra starting points; print a table and write it as JSON.
+    Bench {
+        /// Comma-separated strategies.
+        #[arg(long, default_value = "none,ib,dib,idib")]
+        strategies: String,
+        /// Closed-loop steps to time (default: the whole simulation).
+        #[arg(long)]
+        steps: Option<usize>,
+        #[arg(long, default_value = "out/bench.json", value_name = "FILE")]
+        out: PathBuf,
+    },
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if let Err(e) = run(cli) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::DefaultConfig => {
+            print!("{}", config::DEFAULT_CONFIG_TOML);
+            Ok(())
+        }
+        Command::Validate => {
+            let problem = load(cli.config.as_deref())?;
+            let n = &problem.network;
+            println!(
+                "valid: network \"{}\" with {} tanks, {} pumps, {} valves, {} junctions, {} demands; \
+                 {} steps of {} h, horizon {}, strategy {}",
+                n.name,
+                n.tanks.len(),
+                n.pump_indices().len(),
+                n.actuators.len() - n.pump_indices().len(),
+                n.junctions.len(),
+                n.demands.len(),
+                problem.scenario.simulation_steps,
+                problem.scenario.sample_time_h,
+                problem.controller.horizon,
+                problem.controller.strategy
+            );
+            Ok(())
+        }
+        Command::Run { strategy, out } => {
+            let problem = load(cli.config.as_deref())?;
+            let strategy = match strategy {
+                Some(s) => Strategy::parse(&s)?,
+                None => problem.controller.strategy,
+            };
+            let run = closed_loop(&problem, strategy)?;
+            let summary = metrics::summarise(&problem.network, &run);
+            let runs = vec![(run, summary)];
+            print_table(&problem, &runs);
+            let files = output::write_run_files(&out, &problem, &runs)
+                .with_context(|| format!("writing the results to {}", out.display()))?;
+            print_written(&files);
+            Ok(())
+        }
+        Command::Compare { strategies, out } => {
+            let problem = load(cli.config.as_deref())?;
+            let mut list = parse_strategies(&strategies)?;
+            if !list.contains(&Strategy::None) {
+                list.insert(0, Strategy::None);
+            }
+            let runs = compare(&problem, &list)?;
+            print_table(&problem, &runs);
+            let files = output::write_run_files(&out, &problem, &runs)
+                .with_context(|| format!("writing the results to {}", out.display()))?;
+            print_written(&files);
+            Ok(())
+        }
+        Command::Plan {
+            hour,
+            levels,
+            prev,
+            strategy,
+        } => {
+            let problem = load(cli.config.as_deref())?;
+            let strategy = match strategy {
+                Some(s) => Strategy::parse(&s)?,
+                None => problem.controller.strategy,
+            };
+            plan(&problem, strategy, hour, levels.as_deref(), prev.as_deref())
+        }
+        Command::Bench {
+            strategies,
+            steps,
+            out,
+        } => {
+            let problem = load(cli.config.as_deref())?;
+            bench(&problem, &parse_strategies(&strategies)?, steps, &out)
+        }
+    }
+}
+
+fn load(path: Option<&Path>) -> Result<Problem> {
+    match path {
+        None => Ok(Problem::reference()),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read the configuration file {}", p.display()))?;
+            Problem::from_toml(&text).with_context(|| format!("in configuration file {}", p.display()))
+        }
+    }
+}
+
+fn parse_strategies(list: &str) -> Result<Vec<Strategy>> {
+    let mut out = Vec::new();
+    for s in list.split(',').filter(|s| !s.trim().is_empty()) {
+        let s = Strategy::parse(s).context("in --strategies")?;
+        if !out.contains(&s) {
+            out.push(s);
+        }
+    }
+    if out.is_empty() {
+        bail!("--strategies is empty: give some of none, ib, dib, idib");
+    }
+    Ok(out)
+}
+
+fn closed_loop(problem: &Problem, strategy: Strategy) -> Result<ClosedLoopResult> {
+    let steps = problem.scenario.simulation_steps as u64;
+    let bar = if std::io::stderr().is_terminal() {
+        ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::stderr())
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>5} [{bar:40}] {pos}/{len} steps {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(strategy.name());
+    let run = sim::run_closed_loop(problem, strategy, |r| {
+        bar.set_message(format!("{:.1} ms", 1e3 * r.solve_time_s));
+        bar.inc(1);
+    })
+    .with_context(|| format!("closed loop with strategy {strategy}"))?;
+    bar.finish_and_clear();
+    Ok(run)
+}
+
+/// Runs every strategy (sequentially, so that solve times are not disturbed by one another)
+/// and fills the comparison against `none`.
+fn compare(
+    problem: &Problem,
+    strategies: &[Strategy],
+) -> Result<Vec<(ClosedLoopResult, StrategySummary)>> {
+    let mut runs = Vec::new();
+    for &s in strategies {
+        let run = closed_loop(problem, s)?;
+        let summary = metrics::summarise(&problem.network, &run);
+        runs.push((run, summary));
+    }
+    let none_index = runs
+        .iter()
+        .position(|(r, _)| r.strategy == Strategy::None)
+        .expect("none is always run");
+    let (none_run, none_summary) = runs[none_index].clone();
+    for (run, summary) in runs.iter_mut() {
+        if run.strategy != Strategy::None {
+            metrics::compare_against_none(&problem.network, &none_run, &none_summary, run, summary);
+        }
+    }
+    Ok(runs)
+}
+
+fn print_table(problem: &Problem, runs: &[(ClosedLoopResult, StrategySummary)]) {
+    let net = &problem.network;
+    let mut header = format!(
+        "{:<8} {:>9} {:>9} {:>9} {:>6} {:>10} {:>10}",
+        "strategy", "mean ms", "median ms", "reduction", "SQP it", "energy EUR", "total cost"
+    );
+    for t in &net.tanks {
+        header.push_str(&format!(" {:>7}", format!("{} end", t.id)));
+    }
+    header.push_str("  MAPE vs none %");
+    let vars: Vec<String> = net
+        .actuators
+        .iter()
+        .map(|a| a.id.clone())
+        .chain(net.tanks.iter().map(|t| t.id.clone()))
+        .collect();
+    for v in &vars {
+        header.push_str(&format!(" {v:>6}"));
+    }
+    println!("{header}");
+    for (run, s) in runs {
+        let reduction = s
+            .time_reduction_vs_none
+            .map_or("-".to_string(), |r| format!("{:.1}%", 100.0 * r));
+        let mut line = format!(
+            "{:<8} {:>9.3} {:>9.3} {:>9} {:>6.1} {:>10.3} {:>10.3}",
+            run.strategy.name(),
+            1e3 * s.solve_time_s.mean,
+            1e3 * s.solve_time_s.median,
+            reduction,
+            s.sqp_iterations_mean,
+            s.energy_cost_eur,
+            s.total_cost
+        );
+        for t in &net.tanks {
+            line.push_str(&format!(" {:>7.3}", s.final_levels_m[&t.id]));
+        }
+        line.push_str(&" ".repeat(16));
+        for v in &vars {
+            let cell = match &s.mape_vs_none_pct {
+                None => "-".to_string(),
+                Some(m) => m
+                    .get(v)
+                    .copied()
+                    .flatten()
+                    .map_or("n/a".to_string(), |x| format!("{x:.2}")),
+            };
+            line.push_str(&format!(" {cell:>6}"));
+        }
+        println!("{line}");
+    }
+    for (run, s) in runs {
+        let not_converged: usize = s
+            .status_counts
+            .iter()
+            .filter(|(k, _)| k.as_str() != "converged")
+            .map(|(_, v)| v)
+            .sum();
+        if not_converged > 0 {
+            println!(
+                "warning: {}: {} of {} steps did not converge ({:?})",
+                run.strategy, not_converged, s.steps, s.status_counts
+            );
+        }
+        if s.band_violation_steps > 0 {
+            println!(
+                "warning: {}: the safety band was violated at {} steps (at most {:.3} m)",
+                run.strategy, s.band_violation_steps, s.max_band_violation_m
+            );
+        }
+        if let Some(skipped) = &s.mape_skipped_samples {
+            let skipped: Vec<String> = skipped
+                .iter()
+                .filter(|(_, &n)| n > 0)
+                .map(|(k, n)| format!("{k}: {n}"))
+                .collect();
+            if !skipped.is_empty() {
+                println!(
+                    "note: {}: MAPE skipped samples where |none| < {} ({})",
+                    run.strategy,
+                    metrics::MAPE_SKIP_BELOW,
+                    skipped.join(", ")
+                );
+            }
+        }
+    }
+}
+
+fn print_written(files: &[PathBuf]) {
+    let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
+    println!("wrote {}", names.join(", "));
+}
+
+/// Parses `ID=value,ID=value` against the known ids (in order); missing ids take `default`.
+fn parse_assignments(
+    flag: &str,
+    text: Option<&str>,
+    ids: &[&str],
+    default: &[f64],
+) -> Result<Vec<f64>> {
+    let mut values = default.to_vec();
+    let Some(text) = text else {
+        return Ok(values);
+    };
+    for item in text.split(',').filter(|s| !s.trim().is_empty()) {
+        let Some((id, value)) = item.split_once('=') else {
+            bail!("{flag}: \"{item}\" is not ID=VALUE (e.g. {}=1.0)", ids[0]);
+        };
+        let Some(i) = ids.iter().position(|k| *k == id.trim()) else {
+            bail!("{flag}: unknown id \"{}\"; known: {}", id.trim(), ids.join(", "));
+        };
+        let v: f64 = value
+            .trim()
+            .parse()
+            .ok()
+            .filter(|v: &f64| v.is_finite())
+            .with_context(|| format!("{flag}: {}=\"{}\" is not a finite number", id.trim(), value.trim()))?;
+        values[i] = v;
+    }
+    Ok(values)
+}
+
+fn plan(
+    problem: &Problem,
+    strategy: Strategy,
+    hour: f64,
+    levels: Option<&str>,
+    prev: Option<&str>,
+) -> Result<()> {
+    let net = &problem.network;
+    let sc = &problem.scenario;
+    let step_f = hour / sc.sample_time_h;
+    if !hour.is_finite() || hour < 0.0 || (step_f - step_f.round()).abs() > 1e-9 {
+        bail!(
+            "--hour {hour}: must be a non-negative multiple of the sample time {} h",
+            sc.sample_time_h
+        );
+    }
+    let k = step_f.round() as usize;
+    let last = sc.available_steps().saturating_sub(problem.controller.horizon);
+    if k > last {
+        bail!(
+            "--hour {hour}: the horizon of {} steps would run past the scenario's data ({} steps); \
+             the latest start is hour {}",
+            problem.controller.horizon,
+            sc.available_steps(),
+            last as f64 * sc.sample_time_h
+        );
+    }
+    let tank_ids: Vec<&str> = net.tanks.iter().map(|t| t.id.as_str()).collect();
+    let input_ids: Vec<&str> = net.actuators.iter().map(|a| a.id.as_str()).collect();
+    let h0 = parse_assignments("--levels", levels, &tank_ids, &sc.initial_levels_m)?;
+    for (t, &h) in net.tanks.iter().zip(&h0) {
+        if h < t.level_min_m || h > t.level_max_m {
+            bail!(
+                "--levels {}={h}: outside the tank's physical bounds [{}, {}] m",
+                t.id,
+                t.level_min_m,
+                t.level_max_m
+            );
+        }
+    }
+    let u_prev = parse_assignments("--prev", prev, &input_ids, &sc.input_prev_m3h)?;
+    let mut mpc = Mpc::new(net, sc.sample_time_h, &problem.controller, strategy)?;
+    let data = mpc.data_at(sc, k, &h0, &u_prev)?;
+    let step = mpc.step(data);
+    let json = output::plan_json(problem, strategy, &step);
+    println!("{}", serde_json::to_string_pretty(&json)?);
+    Ok(())
+}
+
+/// One timed case of the benchmark.
+#[derive(serde::Serialize)]
+struct BenchRow {
+    strategy: String,
+    mode: String,
+    starts: Vec<&'static str>,
+    steps: usize,
+    median_ms: f64,
+    mean_ms: f64,
+    max_ms: f64,
+    sqp_iterations_mean: f64,
+    converged: usize,
+    total_cost: f64,
+}
+
+fn bench(
+    problem: &Problem,
+    strategies: &[Strategy],
+    steps: Option<usize>,
+    out: &Path,
+) -> Result<()> {
+    let mut problem = problem.clone();
+    if let Some(n) = steps {
+        if n == 0 || n > problem.scenario.simulation_steps {
+            bail!(
+                "--steps {n}: must be between 1 and the simulation length {}",
+                problem.scenario.simulation_steps
+            );
+        }
+        problem.scenario.simulation_steps = n;
+    }
+    let configured: Vec<StartPoint> = problem.controller.solver.starts.clone();
+    let mut warm_only = problem.clone();
+    warm_only.controller.solver.starts = vec![StartPoint::Warm];
+    let mut rows: Vec<BenchRow> = Vec::new();
+    let clock = Instant::now();
+    for &s in strategies {
+        // Warm, in the closed loop, with the configured starts and with the warm start alone.
+        for (mode, p) in [("warm (closed loop)", &problem), ("warm only, 1 start", &warm_only)] {
+            let run = closed_loop(p, s)?;
+            let summary = metrics::summarise(&p.network, &run);
+            let times: Vec<f64> = run.records.iter().map(|r| r.solve_time_s).collect();
+            rows.push(bench_row(s, mode, &p.controller.solver.starts, &times, &run, summary.total_cost));
+            if mode.starts_with("warm (") {
+                // Cold: the same states, every step solved by a fresh controller.
+                let mut mpc = Mpc::new(&p.network, p.scenario.sample_time_h, &p.controller, s)?;
+                let mut cold_times = Vec::new();
+                let mut cold_iters = Vec::new();
+                let mut converged = 0;
+                for r in &run.records {
+                    mpc.reset();
+                    let u_prev = if r.step == 0 {
+                        p.scenario.input_prev_m3h.clone()
+                    } else {
+                        run.records[r.step - 1].inputs.clone()
+                    };
+                    let data = mpc.data_at(&p.scenario, r.step, &r.levels, &u_prev)?;
+                    let st = mpc.step(data);
+                    cold_times.push(st.result.info.solve_time_s);
+                    cold_iters.push(st.result.info.iterations as f64);
+                    converged += usize::from(st.outcome.label() == "converged");
+                }
+                let stats = metrics::TimeStats::of(&cold_times);
+                rows.push(BenchRow {
+                    strategy: s.name().into(),
+                    mode: "cold (fresh controller)".into(),
+                    starts: configured.iter().map(|x| x.name()).collect(),
+                    steps: cold_times.len(),
+                    median_ms: 1e3 * stats.median,
+                    mean_ms: 1e3 * stats.mean,
+                    max_ms: 1e3 * stats.max,
+                    sqp_iterations_mean: cold_iters.iter().sum::<f64>() / cold_iters.len() as f64,
+                    converged,
+                    total_cost: f64::NAN,
+                });
+            }
+        }
+    }
+    println!(
+        "{:<6} {:<24} {:<16} {:>10} {:>10} {:>10} {:>7} {:>9} {:>11}",
+        "strat", "mode", "starts", "median ms", "mean ms", "max ms", "SQP it", "converged", "total cost"
+    );
+    for r in &rows {
+        println!(
+            "{:<6} {:<24} {:<16} {:>10.3} {:>10.3} {:>10.3} {:>7.1} {:>5}/{:<3} {:>11}",
+            r.strategy,
+            r.mode,
+            r.starts.join("+"),
+            r.median_ms,
+            r.mean_ms,
+            r.max_ms,
+            r.sqp_iterations_mean,
+            r.converged,
+            r.steps,
+            if r.total_cost.is_finite() { format!("{:.3}", r.total_cost) } else { "-".into() }
+        );
+    }
+    let ratios = bench_ratios(&rows);
+    for (k, v) in &ratios {
+        println!("{k}: {v:.3}");
+    }
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let json = serde_json::json!({
+        "wdsmpc_version": env!("CARGO_PKG_VERSION"),
+        "wall_time_s": clock.elapsed().as_secs_f64(),
+        "rows": rows,
+        "ratios": ratios,
+    });
+    output::write_atomic(out, serde_json::to_string_pretty(&json)?.as_bytes())
+        .with_context(|| format!("writing {}", out.display()))?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn bench_row(
+    s: Strategy,
+    mode: &str,
+    starts: &[StartPoint],
+    times: &[f64],
+    run: &ClosedLoopResult,
+    total_cost: f64,
+) -> BenchRow {
+    let stats = metrics::TimeStats::of(times);
+    BenchRow {
+        strategy: s.name().into(),
+        mode: mode.into(),
+        starts: starts.iter().map(|x| x.name()).collect(),
+        steps: times.len(),
+        median_ms: 1e3 * stats.median,
+        mean_ms: 1e3 * stats.mean,
+        max_ms: 1e3 * stats.max,
+        sqp_iterations_mean: run.records.iter().map(|r| r.sqp_iterations as f64).sum::<f64>()
+            / run.records.len().max(1) as f64,
+        converged: run
+            .records
+            .iter()
+            .filter(|r| r.outcome.label() == "converged")
+            .count(),
+        total_cost,
+    }
+}
+
+/// Ratios measured in this one run: each strategy's median warm step time against `none`'s,
+/// and the time factor of the extra starting points.
+fn bench_ratios(rows: &[BenchRow]) -> BTreeMap<String, f64> {
+    let mut out = BTreeMap::new();
+    let find = |s: &str, m: &str| rows.iter().find(|r| r.strategy == s && r.mode.starts_with(m));
+    if let Some(none) = find("none", "warm (") {
+        for r in rows.iter().filter(|r| r.mode.starts_with("warm (") && r.strategy != "none") {
+            out.insert(
+                format!("median time {} / none (warm, closed loop)", r.strategy),
+                r.median_ms / none.median_ms,
+            );
+            out.insert(
+                format!("mean time reduction {} vs none", r.strategy),
+                1.0 - r.mean_ms / none.mean_ms,
+            );
+        }
+    }
+    for r in rows.iter().filter(|r| r.mode.starts_with("warm (")) {
+        if let Some(single) = find(&r.strategy, "warm only") {
+            out.insert(
+                format!("multistart time factor {} (all starts / warm only)", r.strategy),
+                r.mean_ms / single.mean_ms,
+            );
+            out.insert(
+                format!("multistart total cost gain {} (warm only − all starts)", r.strategy),
+                single.total_cost - r.total_cost,
+            );
+        }
+    }
+    out
+}
