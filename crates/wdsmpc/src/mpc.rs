@@ -139,6 +139,11 @@ impl Mpc {
         })
     }
 
+    /// Replaces the QP backend (a seam for tests: a backend that fails on purpose).
+    pub fn set_qp_solver(&mut self, qp: Box<dyn crate::solver::qp::QpSolver>) {
+        self.workspace.qp = qp;
+    }
+
     /// Forgets the previous plan (the next step starts cold).
     pub fn reset(&mut self) {
         self.last_plan_v = None;

@@ -71,11 +71,26 @@ pub fn energy_of(network: &Network, u: &[f64], tariff: f64, ts: f64) -> (f64, f6
 pub fn run_closed_loop(
     problem: &Problem,
     strategy: Strategy,
+    observer: impl FnMut(&StepRecord),
+) -> Result<ClosedLoopResult, MpcError> {
+    let mpc = Mpc::new(
+        &problem.network,
+        problem.scenario.sample_time_h,
+        &problem.controller,
+        strategy,
+    )?;
+    run_closed_loop_with(problem, mpc, observer)
+}
+
+/// Runs the closed loop with a controller built by the caller.
+pub fn run_closed_loop_with(
+    problem: &Problem,
+    mut mpc: Mpc,
     mut observer: impl FnMut(&StepRecord),
 ) -> Result<ClosedLoopResult, MpcError> {
     let clock = Instant::now();
     let (network, scenario, controller) = (&problem.network, &problem.scenario, &problem.controller);
-    let mut mpc = Mpc::new(network, scenario.sample_time_h, controller, strategy)?;
+    let strategy = mpc.structure.map.strategy;
     let plant = TankDynamics::new(network, scenario.sample_time_h);
     let balance = JunctionBalance::new(network);
     let mut levels = scenario.initial_levels_m.clone();
