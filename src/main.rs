@@ -176,7 +176,8 @@ fn load(path: Option<&Path>) -> Result<Problem> {
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("cannot read the configuration file {}", p.display()))?;
-            Problem::from_toml(&text).with_context(|| format!("in configuration file {}", p.display()))
+            Problem::from_toml(&text)
+                .with_context(|| format!("in configuration file {}", p.display()))
         }
     }
 }
@@ -351,14 +352,24 @@ fn parse_assignments(
             bail!("{flag}: \"{item}\" is not ID=VALUE (e.g. {}=1.0)", ids[0]);
         };
         let Some(i) = ids.iter().position(|k| *k == id.trim()) else {
-            bail!("{flag}: unknown id \"{}\"; known: {}", id.trim(), ids.join(", "));
+            bail!(
+                "{flag}: unknown id \"{}\"; known: {}",
+                id.trim(),
+                ids.join(", ")
+            );
         };
         let v: f64 = value
             .trim()
             .parse()
             .ok()
             .filter(|v: &f64| v.is_finite())
-            .with_context(|| format!("{flag}: {}=\"{}\" is not a finite number", id.trim(), value.trim()))?;
+            .with_context(|| {
+                format!(
+                    "{flag}: {}=\"{}\" is not a finite number",
+                    id.trim(),
+                    value.trim()
+                )
+            })?;
         values[i] = v;
     }
     Ok(values)
@@ -381,7 +392,9 @@ fn plan(
         );
     }
     let k = step_f.round() as usize;
-    let last = sc.available_steps().saturating_sub(problem.controller.horizon);
+    let last = sc
+        .available_steps()
+        .saturating_sub(problem.controller.horizon);
     if k > last {
         bail!(
             "--hour {hour}: the horizon of {} steps would run past the scenario's data ({} steps); \
@@ -451,11 +464,21 @@ fn bench(
     let clock = Instant::now();
     for &s in strategies {
         // Warm, in the closed loop, with the configured starts and with the warm start alone.
-        for (mode, p) in [("warm (closed loop)", &problem), ("warm only, 1 start", &warm_only)] {
+        for (mode, p) in [
+            ("warm (closed loop)", &problem),
+            ("warm only, 1 start", &warm_only),
+        ] {
             let run = closed_loop(p, s)?;
             let summary = metrics::summarise(&p.network, &run);
             let times: Vec<f64> = run.records.iter().map(|r| r.solve_time_s).collect();
-            rows.push(bench_row(s, mode, &p.controller.solver.starts, &times, &run, summary.total_cost));
+            rows.push(bench_row(
+                s,
+                mode,
+                &p.controller.solver.starts,
+                &times,
+                &run,
+                summary.total_cost,
+            ));
             if mode.starts_with("warm (") {
                 // Cold: the same states, every step solved by a fresh controller.
                 let mut mpc = Mpc::new(&p.network, p.scenario.sample_time_h, &p.controller, s)?;
@@ -493,7 +516,15 @@ fn bench(
     }
     println!(
         "{:<6} {:<24} {:<16} {:>10} {:>10} {:>10} {:>7} {:>9} {:>11}",
-        "strat", "mode", "starts", "median ms", "mean ms", "max ms", "SQP it", "converged", "total cost"
+        "strat",
+        "mode",
+        "starts",
+        "median ms",
+        "mean ms",
+        "max ms",
+        "SQP it",
+        "converged",
+        "total cost"
     );
     for r in &rows {
         println!(
@@ -507,7 +538,11 @@ fn bench(
             r.sqp_iterations_mean,
             r.converged,
             r.steps,
-            if r.total_cost.is_finite() { format!("{:.3}", r.total_cost) } else { "-".into() }
+            if r.total_cost.is_finite() {
+                format!("{:.3}", r.total_cost)
+            } else {
+                "-".into()
+            }
         );
     }
     let ratios = bench_ratios(&rows);
@@ -546,7 +581,11 @@ fn bench_row(
         median_ms: 1e3 * stats.median,
         mean_ms: 1e3 * stats.mean,
         max_ms: 1e3 * stats.max,
-        sqp_iterations_mean: run.records.iter().map(|r| r.sqp_iterations as f64).sum::<f64>()
+        sqp_iterations_mean: run
+            .records
+            .iter()
+            .map(|r| r.sqp_iterations as f64)
+            .sum::<f64>()
             / run.records.len().max(1) as f64,
         converged: run
             .records
@@ -561,9 +600,15 @@ fn bench_row(
 /// and the time factor of the extra starting points.
 fn bench_ratios(rows: &[BenchRow]) -> BTreeMap<String, f64> {
     let mut out = BTreeMap::new();
-    let find = |s: &str, m: &str| rows.iter().find(|r| r.strategy == s && r.mode.starts_with(m));
+    let find = |s: &str, m: &str| {
+        rows.iter()
+            .find(|r| r.strategy == s && r.mode.starts_with(m))
+    };
     if let Some(none) = find("none", "warm (") {
-        for r in rows.iter().filter(|r| r.mode.starts_with("warm (") && r.strategy != "none") {
+        for r in rows
+            .iter()
+            .filter(|r| r.mode.starts_with("warm (") && r.strategy != "none")
+        {
             out.insert(
                 format!("median time {} / none (warm, closed loop)", r.strategy),
                 r.median_ms / none.median_ms,
@@ -577,11 +622,17 @@ fn bench_ratios(rows: &[BenchRow]) -> BTreeMap<String, f64> {
     for r in rows.iter().filter(|r| r.mode.starts_with("warm (")) {
         if let Some(single) = find(&r.strategy, "warm only") {
             out.insert(
-                format!("multistart time factor {} (all starts / warm only)", r.strategy),
+                format!(
+                    "multistart time factor {} (all starts / warm only)",
+                    r.strategy
+                ),
                 r.mean_ms / single.mean_ms,
             );
             out.insert(
-                format!("multistart total cost gain {} (warm only − all starts)", r.strategy),
+                format!(
+                    "multistart total cost gain {} (warm only − all starts)",
+                    r.strategy
+                ),
                 single.total_cost - r.total_cost,
             );
         }

@@ -63,7 +63,9 @@ pub enum BlockingError {
     UnknownStrategy(String),
     #[error("block lengths are empty: give at least one block")]
     Empty,
-    #[error("block lengths {lengths:?}: block {index} has length 0, every block needs length >= 1")]
+    #[error(
+        "block lengths {lengths:?}: block {index} has length 0, every block needs length >= 1"
+    )]
     ZeroLength { lengths: Vec<usize>, index: usize },
     #[error("block lengths {lengths:?} sum to {sum}, but they must sum to the horizon {horizon}")]
     WrongSum {

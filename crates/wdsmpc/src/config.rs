@@ -154,7 +154,9 @@ pub enum ConfigError {
         value: String,
         expected: String,
     },
-    #[error("{field}: id \"{id}\" is used twice ({other} has it too); ids must be unique among {scope}")]
+    #[error(
+        "{field}: id \"{id}\" is used twice ({other} has it too); ids must be unique among {scope}"
+    )]
     DuplicateId {
         field: String,
         id: String,
@@ -498,7 +500,11 @@ fn validate_pump_curve(field: &str, p: &PumpSpec, gamma: f64) -> Result<PumpCurv
     if lo.is_finite() && hi.is_finite() && lo <= hi {
         for (name, what, abc) in [
             ("head_coeffs_abc", "head", p.head_coeffs_abc),
-            ("efficiency_coeffs_abc", "efficiency", p.efficiency_coeffs_abc),
+            (
+                "efficiency_coeffs_abc",
+                "efficiency",
+                p.efficiency_coeffs_abc,
+            ),
         ] {
             let (q, v) = PumpCurve::quadratic_min_on(abc, lo, hi);
             if v <= 0.0 {
@@ -561,8 +567,13 @@ fn validate_controller(spec: &ControllerSpec) -> Result<ControllerSettings, Conf
             ))
         }
         (Some(l), None) => {
-            blocking::validate_lengths(l, spec.horizon)
-                .map_err(|e| invalid("controller.blocking.lengths", format!("{l:?}"), &e.to_string()))?;
+            blocking::validate_lengths(l, spec.horizon).map_err(|e| {
+                invalid(
+                    "controller.blocking.lengths",
+                    format!("{l:?}"),
+                    &e.to_string(),
+                )
+            })?;
             Some(l.clone())
         }
         (None, Some(n)) => Some(
@@ -659,12 +670,15 @@ fn validate_scenario(
 
     let mut demand_patterns = Vec::new();
     for (i, d) in network.demands.iter().enumerate() {
-        let pattern = spec.patterns.get(&d.pattern).ok_or_else(|| ConfigError::UnknownId {
-            field: format!("network.demands[{i}].pattern (demand \"{}\")", d.id),
-            id: d.pattern.clone(),
-            kind: "pattern in scenario.patterns",
-            known: spec.patterns.keys().cloned().collect::<Vec<_>>().join(", "),
-        })?;
+        let pattern = spec
+            .patterns
+            .get(&d.pattern)
+            .ok_or_else(|| ConfigError::UnknownId {
+                field: format!("network.demands[{i}].pattern (demand \"{}\")", d.id),
+                id: d.pattern.clone(),
+                kind: "pattern in scenario.patterns",
+                known: spec.patterns.keys().cloned().collect::<Vec<_>>().join(", "),
+            })?;
         demand_patterns.push(pattern.clone());
     }
 
@@ -686,7 +700,11 @@ fn validate_scenario(
         ids.iter()
             .map(|id| {
                 let v = map.get(*id).copied().ok_or_else(|| {
-                    invalid(format!("{field}.{id}"), "missing", &format!("a value for every {what}"))
+                    invalid(
+                        format!("{field}.{id}"),
+                        "missing",
+                        &format!("a value for every {what}"),
+                    )
                 })?;
                 check_finite(&format!("{field}.{id}"), v)
             })

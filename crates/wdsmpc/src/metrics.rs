@@ -95,7 +95,10 @@ pub struct StrategySummary {
 pub fn variable_series(network: &Network, run: &ClosedLoopResult) -> Vec<(String, Vec<f64>)> {
     let mut out = Vec::new();
     for (i, a) in network.actuators.iter().enumerate() {
-        out.push((a.id.clone(), run.records.iter().map(|r| r.inputs[i]).collect()));
+        out.push((
+            a.id.clone(),
+            run.records.iter().map(|r| r.inputs[i]).collect(),
+        ));
     }
     for (t, tank) in network.tanks.iter().enumerate() {
         out.push((
@@ -136,7 +139,9 @@ pub fn nmae_pct(reference: &[f64], other: &[f64]) -> Option<f64> {
         / n as f64;
     let (lo, hi) = reference
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
     let range = hi - lo;
     (range > 1e-12).then(|| 100.0 * mae / range)
 }

@@ -171,7 +171,9 @@ impl Mpc {
             u_prev: u_prev.to_vec(),
             v_prev: self.structure.balance.free_coordinates(u_prev),
             demands: (k..k + np).map(|j| scenario.demand_m3h(j)).collect(),
-            tariff: (k..k + np).map(|j| scenario.tariff_eur_per_kwh(j)).collect(),
+            tariff: (k..k + np)
+                .map(|j| scenario.tariff_eur_per_kwh(j))
+                .collect(),
         })
     }
 
@@ -271,8 +273,8 @@ impl Mpc {
         let v_seq = self.start_sequence(StartPoint::Warm, &inst.data);
         let d0 = &inst.data.demands[0];
         let target = s.balance.input(d0, &v_seq[..s.n_free]);
-        let input = qp::project_input(&s.balance, d0, &target, &s.input_lo, &s.input_hi)
-            .unwrap_or(target);
+        let input =
+            qp::project_input(&s.balance, d0, &target, &s.input_lo, &s.input_hi).unwrap_or(target);
         // Keep the shifted plan as the next warm start.
         self.last_plan_v = Some(v_seq);
         input

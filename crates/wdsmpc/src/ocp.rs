@@ -340,10 +340,18 @@ impl OcpStructure {
                 RowKind::InputLower { step, input } => {
                     gu_off[step * nu + input] - self.input_lo[input]
                 }
-                RowKind::LevelUpper { step, tank } => self.level_max[tank] - gh_off[step * nt + tank],
-                RowKind::LevelLower { step, tank } => gh_off[step * nt + tank] - self.level_min[tank],
-                RowKind::BandUpper { step, tank } => self.safety_max[tank] - gh_off[step * nt + tank],
-                RowKind::BandLower { step, tank } => gh_off[step * nt + tank] - self.safety_min[tank],
+                RowKind::LevelUpper { step, tank } => {
+                    self.level_max[tank] - gh_off[step * nt + tank]
+                }
+                RowKind::LevelLower { step, tank } => {
+                    gh_off[step * nt + tank] - self.level_min[tank]
+                }
+                RowKind::BandUpper { step, tank } => {
+                    self.safety_max[tank] - gh_off[step * nt + tank]
+                }
+                RowKind::BandLower { step, tank } => {
+                    gh_off[step * nt + tank] - self.safety_min[tank]
+                }
                 RowKind::SlackNonNegative { .. } => 0.0,
             });
         }
@@ -385,7 +393,8 @@ impl OcpInstance {
         for j in 0..s.horizon {
             for p in &s.pumps {
                 let q = self.pump_flow(s, z, j, p);
-                parts.economic += self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).value;
+                parts.economic +=
+                    self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).value;
             }
         }
         let levels = self.levels(s, w);
@@ -509,18 +518,13 @@ impl OcpInstance {
     /// `max(A w − b)₊`, the largest constraint violation.
     pub fn violation(&self, s: &OcpStructure, w: &[f64]) -> f64 {
         let aw = s.constraints.mul(w);
-        aw.iter()
-            .zip(&self.b)
-            .fold(0.0, |m, (a, b)| m.max(a - b))
+        aw.iter().zip(&self.b).fold(0.0, |m, (a, b)| m.max(a - b))
     }
 
     /// `Σ (A w − b)₊`, the ℓ1 constraint violation of the merit function.
     pub fn violation_l1(&self, s: &OcpStructure, w: &[f64]) -> f64 {
         let aw = s.constraints.mul(w);
-        aw.iter()
-            .zip(&self.b)
-            .map(|(a, b)| (a - b).max(0.0))
-            .sum()
+        aw.iter().zip(&self.b).map(|(a, b)| (a - b).max(0.0)).sum()
     }
 
     pub fn kkt_residuals(&self, s: &OcpStructure, w: &[f64], y: &[f64]) -> KktResiduals {

@@ -144,8 +144,8 @@ pub fn write_run_files(
         written.push(path);
     }
     let path = dir.join("summary.json");
-    let json = serde_json::to_string_pretty(&summary_json(problem, runs))
-        .expect("summary serialises");
+    let json =
+        serde_json::to_string_pretty(&summary_json(problem, runs)).expect("summary serialises");
     write_atomic(&path, json.as_bytes())?;
     written.push(path);
     Ok(written)

@@ -89,7 +89,8 @@ pub fn run_closed_loop_with(
     mut observer: impl FnMut(&StepRecord),
 ) -> Result<ClosedLoopResult, MpcError> {
     let clock = Instant::now();
-    let (network, scenario, controller) = (&problem.network, &problem.scenario, &problem.controller);
+    let (network, scenario, controller) =
+        (&problem.network, &problem.scenario, &problem.controller);
     let strategy = mpc.structure.map.strategy;
     let plant = TankDynamics::new(network, scenario.sample_time_h);
     let balance = JunctionBalance::new(network);

@@ -41,21 +41,21 @@ fn indicator_by_hand() -> Vec<Vec<f64>> {
 fn idib_delta_by_hand() -> Vec<Vec<f64>> {
     let r = |c: [f64; 6]| c.to_vec();
     let mut rows = vec![
-        r([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]),             // b=0, block 0 (length 1)
-        r([0.0, 1.0, 0.0, 0.0, 0.0, 0.0]),             // b=1, λ=1
-        r([0.0, 0.5, 0.5, 0.0, 0.0, 0.0]),             // b=2, λ=1/2
-        r([0.0, 0.0, 1.0, 0.0, 0.0, 0.0]),             // b=3
+        r([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]), // b=0, block 0 (length 1)
+        r([0.0, 1.0, 0.0, 0.0, 0.0, 0.0]), // b=1, λ=1
+        r([0.0, 0.5, 0.5, 0.0, 0.0, 0.0]), // b=2, λ=1/2
+        r([0.0, 0.0, 1.0, 0.0, 0.0, 0.0]), // b=3
         r([0.0, 0.0, 2.0 / 3.0, 1.0 / 3.0, 0.0, 0.0]), // b=4, λ=2/3
         r([0.0, 0.0, 1.0 / 3.0, 2.0 / 3.0, 0.0, 0.0]), // b=5, λ=1/3
-        r([0.0, 0.0, 0.0, 1.0, 0.0, 0.0]),             // b=6
-        r([0.0, 0.0, 0.0, 0.75, 0.25, 0.0]),           // b=7
-        r([0.0, 0.0, 0.0, 0.5, 0.5, 0.0]),             // b=8
-        r([0.0, 0.0, 0.0, 0.25, 0.75, 0.0]),           // b=9
-        r([0.0, 0.0, 0.0, 0.0, 1.0, 0.0]),             // b=10
-        r([0.0, 0.0, 0.0, 0.0, 0.8, 0.2]),             // b=11
-        r([0.0, 0.0, 0.0, 0.0, 0.6, 0.4]),             // b=12
-        r([0.0, 0.0, 0.0, 0.0, 0.4, 0.6]),             // b=13
-        r([0.0, 0.0, 0.0, 0.0, 0.2, 0.8]),             // b=14
+        r([0.0, 0.0, 0.0, 1.0, 0.0, 0.0]), // b=6
+        r([0.0, 0.0, 0.0, 0.75, 0.25, 0.0]), // b=7
+        r([0.0, 0.0, 0.0, 0.5, 0.5, 0.0]), // b=8
+        r([0.0, 0.0, 0.0, 0.25, 0.75, 0.0]), // b=9
+        r([0.0, 0.0, 0.0, 0.0, 1.0, 0.0]), // b=10
+        r([0.0, 0.0, 0.0, 0.0, 0.8, 0.2]), // b=11
+        r([0.0, 0.0, 0.0, 0.0, 0.6, 0.4]), // b=12
+        r([0.0, 0.0, 0.0, 0.0, 0.4, 0.6]), // b=13
+        r([0.0, 0.0, 0.0, 0.0, 0.2, 0.8]), // b=14
     ];
     for _ in 15..24 {
         rows.push(r([0.0, 0.0, 0.0, 0.0, 0.0, 1.0])); // last block holds its knot
@@ -102,14 +102,20 @@ fn ib_is_the_block_indicator() {
 fn dib_is_the_running_sum_of_the_indicator() {
     let map = BlockingMap::new(Strategy::Dib, 24, Some(&LENGTHS)).unwrap();
     assert_matrix_eq(
-        &(0..24).map(|j| map.delta.as_ref().unwrap().row(j).to_vec()).collect::<Vec<_>>(),
+        &(0..24)
+            .map(|j| map.delta.as_ref().unwrap().row(j).to_vec())
+            .collect::<Vec<_>>(),
         &indicator_by_hand(),
         "dib Δ",
     );
     // Written out for a few rows: v_2 = v_{−1} + z_0 + 2 z_1, v_23 = v_{−1} + z0 + 2z1 + 3z2 + 4z3 + 5z4 + 9z5.
     let s = matrix_of(&map);
     assert_matrix_eq(&s[2..3], &[vec![1.0, 2.0, 0.0, 0.0, 0.0, 0.0]], "dib row 2");
-    assert_matrix_eq(&s[23..24], &[vec![1.0, 2.0, 3.0, 4.0, 5.0, 9.0]], "dib row 23");
+    assert_matrix_eq(
+        &s[23..24],
+        &[vec![1.0, 2.0, 3.0, 4.0, 5.0, 9.0]],
+        "dib row 23",
+    );
     assert_matrix_eq(&s, &running_sum(&indicator_by_hand()), "dib");
     assert!(map.cumulative);
 }
@@ -117,11 +123,17 @@ fn dib_is_the_running_sum_of_the_indicator() {
 #[test]
 fn idib_interpolates_between_knots() {
     let map = BlockingMap::new(Strategy::Idib, 24, Some(&LENGTHS)).unwrap();
-    let delta: Vec<Vec<f64>> = (0..24).map(|j| map.delta.as_ref().unwrap().row(j).to_vec()).collect();
+    let delta: Vec<Vec<f64>> = (0..24)
+        .map(|j| map.delta.as_ref().unwrap().row(j).to_vec())
+        .collect();
     assert_matrix_eq(&delta, &idib_delta_by_hand(), "idib Δ");
     // Row 5 of v by hand: z0 + (1 + 0.5) z1 + (0.5 + 1 + 2/3 + 1/3) z2 + (1/3 + 2/3) z3.
     let s = matrix_of(&map);
-    assert_matrix_eq(&s[5..6], &[vec![1.0, 1.5, 2.5, 1.0, 0.0, 0.0]], "idib row 5");
+    assert_matrix_eq(
+        &s[5..6],
+        &[vec![1.0, 1.5, 2.5, 1.0, 0.0, 0.0]],
+        "idib row 5",
+    );
     assert_matrix_eq(&s, &running_sum(&idib_delta_by_hand()), "idib");
     assert!(map.cumulative);
 }
@@ -132,7 +144,12 @@ fn blocked_strategies_really_shrink_the_decision_vector() {
         let map = BlockingMap::new(s, 24, Some(&LENGTHS)).unwrap();
         assert_eq!(map.n_blocks(), 6, "{s}");
     }
-    assert_eq!(BlockingMap::new(Strategy::None, 24, None).unwrap().n_blocks(), 24);
+    assert_eq!(
+        BlockingMap::new(Strategy::None, 24, None)
+            .unwrap()
+            .n_blocks(),
+        24
+    );
 }
 
 #[test]
@@ -162,8 +179,8 @@ proptest! {
         let map = BlockingMap::new(Strategy::Ib, horizon, Some(&lengths)).unwrap();
         let v = map.expand(&z[..lengths.len()], &[0.0]);
         for (i, (&s, &l)) in block_starts(&lengths).iter().zip(&lengths).enumerate() {
-            for j in s..s + l {
-                prop_assert_eq!(v[j], z[i]);
+            for &vj in &v[s..s + l] {
+                prop_assert_eq!(vj, z[i]);
             }
         }
     }

@@ -24,14 +24,25 @@ fn check_invariants(problem: &Problem, run: &ClosedLoopResult) {
         for (x, y) in res.iter_mut().zip(balance.lambda.mul_vec(&r.demands)) {
             *x += y;
         }
-        assert!(res.iter().all(|v| v.abs() <= 1e-9), "{tag}: balance residual {res:?}");
+        assert!(
+            res.iter().all(|v| v.abs() <= 1e-9),
+            "{tag}: balance residual {res:?}"
+        );
         // Hard bounds.
         for (a, &u) in net.actuators.iter().zip(&r.inputs) {
-            assert!(u >= a.flow_min_m3h - 1e-7 && u <= a.flow_max_m3h + 1e-7, "{tag}: {} = {u}", a.id);
+            assert!(
+                u >= a.flow_min_m3h - 1e-7 && u <= a.flow_max_m3h + 1e-7,
+                "{tag}: {} = {u}",
+                a.id
+            );
         }
         // Levels re-simulated by hand (volume balance of each tank).
         for (a, b) in r.levels.iter().zip(&h) {
-            assert!((a - b).abs() < 1e-12, "{tag}: recorded start levels {:?} vs {h:?}", r.levels);
+            assert!(
+                (a - b).abs() < 1e-12,
+                "{tag}: recorded start levels {:?} vs {h:?}",
+                r.levels
+            );
         }
         let mut next = r.levels.clone();
         for (t, tank) in net.tanks.iter().enumerate() {
@@ -58,7 +69,11 @@ fn check_invariants(problem: &Problem, run: &ClosedLoopResult) {
             );
         }
         for (a, b) in next.iter().zip(&r.levels_next) {
-            assert!((a - b).abs() < 1e-9, "{tag}: levels {next:?} vs {:?}", r.levels_next);
+            assert!(
+                (a - b).abs() < 1e-9,
+                "{tag}: levels {next:?} vs {:?}",
+                r.levels_next
+            );
         }
         let rk4 = plant.rk4_step(&r.levels, &r.inputs, &r.demands);
         for (a, b) in rk4.iter().zip(&r.levels_next) {
@@ -76,11 +91,23 @@ fn default_comparison_converges_everywhere_and_respects_balance_and_bounds() {
         let run = sim::run_closed_loop(&problem, s, |_| {}).unwrap();
         check_invariants(&problem, &run);
         let summary = metrics::summarise(&problem.network, &run);
-        assert_eq!(summary.status_counts.get("converged"), Some(&72), "{s}: {:?}", summary.status_counts);
+        assert_eq!(
+            summary.status_counts.get("converged"),
+            Some(&72),
+            "{s}: {:?}",
+            summary.status_counts
+        );
         assert_eq!(summary.fallback_steps, 0);
         assert!(summary.max_mass_balance_residual_m3h <= 1e-9);
-        assert!(summary.max_bound_violation <= 1e-7, "{s}: {}", summary.max_bound_violation);
-        assert!(run.records.iter().all(|r| r.kkt_residual <= problem.controller.solver.kkt_tolerance));
+        assert!(
+            summary.max_bound_violation <= 1e-7,
+            "{s}: {}",
+            summary.max_bound_violation
+        );
+        assert!(run
+            .records
+            .iter()
+            .all(|r| r.kkt_residual <= problem.controller.solver.kkt_tolerance));
         // Energy cost recomputed from the pump curves.
         let mut energy = 0.0;
         for r in &run.records {
@@ -91,7 +118,10 @@ fn default_comparison_converges_everywhere_and_respects_balance_and_bounds() {
                 }
             }
         }
-        assert!((energy - summary.energy_cost_eur).abs() < 1e-9 * energy, "{s}");
+        assert!(
+            (energy - summary.energy_cost_eur).abs() < 1e-9 * energy,
+            "{s}"
+        );
         runs.push((run, summary));
     }
     let (none_run, none_summary) = runs[0].clone();
@@ -133,7 +163,12 @@ fn a_failing_solver_falls_back_and_the_loop_goes_on() {
     for r in &run.records {
         assert!(r.outcome.fallback);
         assert_eq!(r.outcome.label(), "fallback");
-        assert!(r.outcome.reason.as_deref().unwrap().contains("injected failure"));
+        assert!(r
+            .outcome
+            .reason
+            .as_deref()
+            .unwrap()
+            .contains("injected failure"));
         assert!(balance.residual(&r.inputs, &r.demands) <= 1e-9);
         for (a, &u) in problem.network.actuators.iter().zip(&r.inputs) {
             assert!(u >= a.flow_min_m3h - 1e-7 && u <= a.flow_max_m3h + 1e-7);

@@ -30,7 +30,10 @@ fn the_default_is_valid_and_matches_the_spec() {
     let ids: Vec<&str> = p.network.actuators.iter().map(|a| a.id.as_str()).collect();
     assert_eq!(ids, ["V1", "V2", "P1", "P2"]);
     assert_eq!(p.scenario.simulation_steps, 72);
-    assert_eq!(p.controller.block_lengths.as_deref(), Some(&[1, 2, 3, 4, 5, 9][..]));
+    assert_eq!(
+        p.controller.block_lengths.as_deref(),
+        Some(&[1, 2, 3, 4, 5, 9][..])
+    );
     assert_eq!(p.scenario.input_prev_m3h, vec![40.0, 110.0, 90.0, 60.0]);
     assert_eq!(p.scenario.initial_levels_m, vec![2.8, 3.2]);
     // d2 at hour 25 (day 1, slot 1): 70 × 0.35 × 1.08.
@@ -48,14 +51,25 @@ fn unknown_field_is_rejected_with_its_name_and_line() {
 #[test]
 fn duplicate_node_id_is_rejected() {
     rejects(
-        &edited("[[network.junctions]]\nid = \"J1\"", "[[network.junctions]]\nid = \"T1\""),
-        &["\"T1\"", "used twice", "network.junctions[0]", "network.tanks[0]"],
+        &edited(
+            "[[network.junctions]]\nid = \"J1\"",
+            "[[network.junctions]]\nid = \"T1\"",
+        ),
+        &[
+            "\"T1\"",
+            "used twice",
+            "network.junctions[0]",
+            "network.tanks[0]",
+        ],
     );
 }
 
 #[test]
 fn duplicate_actuator_id_is_rejected() {
-    rejects(&edited("id = \"V2\"", "id = \"V1\""), &["\"V1\"", "used twice", "pumps and valves"]);
+    rejects(
+        &edited("id = \"V2\"", "id = \"V1\""),
+        &["\"V1\"", "used twice", "pumps and valves"],
+    );
 }
 
 #[test]
@@ -76,7 +90,10 @@ fn dangling_demand_node_is_rejected() {
 
 #[test]
 fn demand_on_a_reservoir_is_rejected() {
-    rejects(&edited("node = \"T1\"", "node = \"R0\""), &["network.demands[0].node", "reservoir"]);
+    rejects(
+        &edited("node = \"T1\"", "node = \"R0\""),
+        &["network.demands[0].node", "reservoir"],
+    );
 }
 
 #[test]
@@ -90,7 +107,10 @@ fn unknown_pattern_is_rejected() {
 #[test]
 fn level_bounds_with_min_above_max_are_rejected() {
     rejects(
-        &edited("level_min_m = 0.5\nlevel_max_m = 5.0", "level_min_m = 5.5\nlevel_max_m = 5.0"),
+        &edited(
+            "level_min_m = 0.5\nlevel_max_m = 5.0",
+            "level_min_m = 5.5\nlevel_max_m = 5.0",
+        ),
         &["level_min_m", "5.5 > 5", "T1"],
     );
 }
@@ -98,7 +118,10 @@ fn level_bounds_with_min_above_max_are_rejected() {
 #[test]
 fn safety_band_with_min_above_max_is_rejected() {
     rejects(
-        &edited("safety_min_m = 1.0\nsafety_max_m = 4.5", "safety_min_m = 4.6\nsafety_max_m = 4.5"),
+        &edited(
+            "safety_min_m = 1.0\nsafety_max_m = 4.5",
+            "safety_min_m = 4.6\nsafety_max_m = 4.5",
+        ),
         &["safety_min_m", "4.6 > 4.5"],
     );
 }
@@ -106,15 +129,24 @@ fn safety_band_with_min_above_max_is_rejected() {
 #[test]
 fn flow_bounds_with_min_above_max_are_rejected() {
     rejects(
-        &edited("flow_min_m3h = 0.0\nflow_max_m3h = 150.0", "flow_min_m3h = 160.0\nflow_max_m3h = 150.0"),
+        &edited(
+            "flow_min_m3h = 0.0\nflow_max_m3h = 150.0",
+            "flow_min_m3h = 160.0\nflow_max_m3h = 150.0",
+        ),
         &["network.valves[0].flow_min_m3h", "160 > 150"],
     );
 }
 
 #[test]
 fn non_positive_area_is_rejected() {
-    rejects(&edited("area_m2 = 250.0", "area_m2 = 0.0"), &["network.tanks[1].area_m2", "T2", "= 0", "> 0"]);
-    rejects(&edited("area_m2 = 250.0", "area_m2 = -3.0"), &["area_m2", "-3"]);
+    rejects(
+        &edited("area_m2 = 250.0", "area_m2 = 0.0"),
+        &["network.tanks[1].area_m2", "T2", "= 0", "> 0"],
+    );
+    rejects(
+        &edited("area_m2 = 250.0", "area_m2 = -3.0"),
+        &["area_m2", "-3"],
+    );
 }
 
 #[test]
@@ -122,27 +154,45 @@ fn head_not_positive_on_the_flow_range_is_rejected() {
     // H = 55 − 0.00032 q² is negative beyond q ≈ 414.6; extend P1's range to 450.
     rejects(
         &edited("flow_max_m3h = 250.0", "flow_max_m3h = 450.0"),
-        &["network.pumps[0].head_coeffs_abc", "P1", "positive on the flow range", "q = 450"],
+        &[
+            "network.pumps[0].head_coeffs_abc",
+            "P1",
+            "positive on the flow range",
+            "q = 450",
+        ],
     );
 }
 
 #[test]
 fn efficiency_not_positive_on_the_flow_range_is_rejected() {
     rejects(
-        &edited("efficiency_coeffs_abc = [-2e-05, 0.006, 0.3]", "efficiency_coeffs_abc = [-2e-05, 0.006, -0.1]"),
-        &["network.pumps[0].efficiency_coeffs_abc", "efficiency curve positive", "q = 0"],
+        &edited(
+            "efficiency_coeffs_abc = [-2e-05, 0.006, 0.3]",
+            "efficiency_coeffs_abc = [-2e-05, 0.006, -0.1]",
+        ),
+        &[
+            "network.pumps[0].efficiency_coeffs_abc",
+            "efficiency curve positive",
+            "q = 0",
+        ],
     );
 }
 
 #[test]
 fn empty_block_lengths_are_rejected() {
-    rejects(&edited("lengths = [1, 2, 3, 4, 5, 9]", "lengths = []"), &["controller.blocking.lengths", "empty"]);
+    rejects(
+        &edited("lengths = [1, 2, 3, 4, 5, 9]", "lengths = []"),
+        &["controller.blocking.lengths", "empty"],
+    );
 }
 
 #[test]
 fn zero_block_length_is_rejected() {
     rejects(
-        &edited("lengths = [1, 2, 3, 4, 5, 9]", "lengths = [1, 0, 5, 4, 5, 9]"),
+        &edited(
+            "lengths = [1, 2, 3, 4, 5, 9]",
+            "lengths = [1, 0, 5, 4, 5, 9]",
+        ),
         &["controller.blocking.lengths", "length 0"],
     );
 }
@@ -150,7 +200,10 @@ fn zero_block_length_is_rejected() {
 #[test]
 fn block_lengths_not_summing_to_the_horizon_are_rejected() {
     rejects(
-        &edited("lengths = [1, 2, 3, 4, 5, 9]", "lengths = [1, 2, 3, 4, 5, 10]"),
+        &edited(
+            "lengths = [1, 2, 3, 4, 5, 9]",
+            "lengths = [1, 2, 3, 4, 5, 10]",
+        ),
         &["controller.blocking.lengths", "sum to 25", "horizon 24"],
     );
 }
@@ -166,7 +219,10 @@ fn pattern_of_the_wrong_length_is_rejected() {
 #[test]
 fn tariff_of_the_wrong_length_is_rejected() {
     rejects(
-        &edited("tariff_eur_per_kwh = [\n  0.08,", "tariff_eur_per_kwh = [\n"),
+        &edited(
+            "tariff_eur_per_kwh = [\n  0.08,",
+            "tariff_eur_per_kwh = [\n",
+        ),
         &["scenario.tariff_eur_per_kwh", "23 values"],
     );
 }
@@ -174,20 +230,32 @@ fn tariff_of_the_wrong_length_is_rejected() {
 #[test]
 fn too_few_day_multipliers_are_rejected() {
     rejects(
-        &edited("day_multipliers = [1.0, 1.08, 0.94, 1.0]", "day_multipliers = [1.0, 1.08, 0.94]"),
+        &edited(
+            "day_multipliers = [1.0, 1.08, 0.94, 1.0]",
+            "day_multipliers = [1.0, 1.08, 0.94]",
+        ),
         &["scenario.day_multipliers", "3 values", "at least 4"],
     );
 }
 
 #[test]
 fn nan_is_rejected() {
-    rejects(&edited("base_m3h = 45.0", "base_m3h = nan"), &["network.demands[0].base_m3h", "NaN", "finite"]);
+    rejects(
+        &edited("base_m3h = 45.0", "base_m3h = nan"),
+        &["network.demands[0].base_m3h", "NaN", "finite"],
+    );
 }
 
 #[test]
 fn infinity_is_rejected() {
-    rejects(&edited("level_ref_m = 3.5", "level_ref_m = inf"), &["level_ref_m", "inf", "finite"]);
-    rejects(&edited("smoothness = 0.001", "smoothness = -inf"), &["controller.weights.smoothness", "finite"]);
+    rejects(
+        &edited("level_ref_m = 3.5", "level_ref_m = inf"),
+        &["level_ref_m", "inf", "finite"],
+    );
+    rejects(
+        &edited("smoothness = 0.001", "smoothness = -inf"),
+        &["controller.weights.smoothness", "finite"],
+    );
 }
 
 #[test]
@@ -201,22 +269,34 @@ fn infeasible_junction_balance_is_rejected_with_the_step() {
 
 #[test]
 fn missing_initial_level_is_rejected() {
-    rejects(&edited("T2 = 3.2\n", ""), &["scenario.initial_levels_m.T2", "missing"]);
+    rejects(
+        &edited("T2 = 3.2\n", ""),
+        &["scenario.initial_levels_m.T2", "missing"],
+    );
 }
 
 #[test]
 fn initial_level_outside_the_tank_is_rejected() {
-    rejects(&edited("T2 = 3.2\n", "T2 = 7.0\n"), &["scenario.initial_levels_m.T2", "7", "[0.5, 6]"]);
+    rejects(
+        &edited("T2 = 3.2\n", "T2 = 7.0\n"),
+        &["scenario.initial_levels_m.T2", "7", "[0.5, 6]"],
+    );
 }
 
 #[test]
 fn unknown_previous_input_is_rejected() {
-    rejects(&edited("P2 = 60.0\n", "P2 = 60.0\nP3 = 1.0\n"), &["scenario.input_prev_m3h", "P3"]);
+    rejects(
+        &edited("P2 = 60.0\n", "P2 = 60.0\nP3 = 1.0\n"),
+        &["scenario.input_prev_m3h", "P3"],
+    );
 }
 
 #[test]
 fn unknown_strategy_is_rejected() {
-    rejects(&edited("strategy = \"idib\"", "strategy = \"fast\""), &["fast", "strategy"]);
+    rejects(
+        &edited("strategy = \"idib\"", "strategy = \"fast\""),
+        &["fast", "strategy"],
+    );
 }
 
 #[test]
@@ -225,12 +305,18 @@ fn bad_solver_setting_is_rejected() {
         &edited("kkt_tolerance = 1e-6", "kkt_tolerance = -1.0"),
         &["controller.solver.kkt_tolerance", "-1"],
     );
-    rejects(&edited("starts = [\"warm\", \"midrange\"]", "starts = []"), &["controller.solver.starts"]);
+    rejects(
+        &edited("starts = [\"warm\", \"midrange\"]", "starts = []"),
+        &["controller.solver.starts"],
+    );
 }
 
 #[test]
 fn sample_time_that_does_not_divide_a_day_is_rejected() {
-    rejects(&edited("sample_time_h = 1.0", "sample_time_h = 0.7"), &["scenario.sample_time_h", "0.7", "divides 24"]);
+    rejects(
+        &edited("sample_time_h = 1.0", "sample_time_h = 0.7"),
+        &["scenario.sample_time_h", "0.7", "divides 24"],
+    );
 }
 
 #[test]

@@ -8,8 +8,7 @@
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus,
-    SupportedConeT,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 
 use super::settings::QpSettings;
@@ -86,9 +85,9 @@ impl Constraints {
     /// `A x`.
     pub fn mul(&self, x: &[f64]) -> Vec<f64> {
         let mut out = vec![0.0; self.a.m];
-        for c in 0..self.a.n {
+        for (c, &xc) in x.iter().enumerate().take(self.a.n) {
             for k in self.a.colptr[c]..self.a.colptr[c + 1] {
-                out[self.a.rowval[k]] += self.a.nzval[k] * x[c];
+                out[self.a.rowval[k]] += self.a.nzval[k] * xc;
             }
         }
         out
@@ -170,7 +169,15 @@ impl ClarabelQp {
 impl QpSolver for ClarabelQp {
     fn solve(&mut self, h_dense: &Mat, h_diag: &[f64], q: &[f64], b: &[f64]) -> QpOutcome {
         self.fill_p_values(h_dense, h_diag);
-        if self.solver.is_none() {
+        if let Some(solver) = self.solver.as_mut() {
+            if let Err(e) = solver
+                .update_P(&self.p_values)
+                .and_then(|_| solver.update_q(&q.to_vec()))
+                .and_then(|_| solver.update_b(&b.to_vec()))
+            {
+                return failed(format!("Clarabel data update failed: {e}"), self.n);
+            }
+        } else {
             let cones = [SupportedConeT::NonnegativeConeT(self.constraints.n_rows())];
             match DefaultSolver::new(
                 &self.p_matrix(),
@@ -182,15 +189,6 @@ impl QpSolver for ClarabelQp {
             ) {
                 Ok(s) => self.solver = Some(s),
                 Err(e) => return failed(format!("Clarabel setup failed: {e}"), self.n),
-            }
-        } else {
-            let solver = self.solver.as_mut().expect("checked above");
-            if let Err(e) = solver
-                .update_P(&self.p_values)
-                .and_then(|_| solver.update_q(&q.to_vec()))
-                .and_then(|_| solver.update_b(&b.to_vec()))
-            {
-                return failed(format!("Clarabel data update failed: {e}"), self.n);
             }
         }
         let solver = self.solver.as_mut().expect("set above");
@@ -292,10 +290,13 @@ pub fn balance_is_feasible(balance: &JunctionBalance, d: &[f64], lo: &[f64], hi:
     }
     let nv = balance.n_free();
     if nv == 0 {
-        return (0..pd.len()).all(|i| pd[i] >= lo[i] - 1e-9 * scale && pd[i] <= hi[i] + 1e-9 * scale);
+        return (0..pd.len())
+            .all(|i| pd[i] >= lo[i] - 1e-9 * scale && pd[i] <= hi[i] + 1e-9 * scale);
     }
     let (rows, b) = balance_box_rows(balance, d, lo, hi);
-    solve_small(&[], &vec![0.0; nv], &rows, &b).status.is_solved()
+    solve_small(&[], &vec![0.0; nv], &rows, &b)
+        .status
+        .is_solved()
 }
 
 /// The input closest to `target` (Euclidean) that meets the junction balance for `d` and the

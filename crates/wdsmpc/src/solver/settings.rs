@@ -122,7 +122,10 @@ impl SqpSettings {
             if self.starts[..i].contains(s) {
                 return bad(
                     "starts",
-                    format!("{:?}", self.starts.iter().map(|s| s.name()).collect::<Vec<_>>()),
+                    format!(
+                        "{:?}",
+                        self.starts.iter().map(|s| s.name()).collect::<Vec<_>>()
+                    ),
                     "each starting point at most once",
                 );
             }

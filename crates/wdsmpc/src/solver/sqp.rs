@@ -36,7 +36,8 @@ pub fn solve_from(
         info.iterations += 1;
         // Linearise.
         let g = inst.gradient(s, &w);
-        let h_diag = inst.convexified_hessian(s, &w, settings.hessian_regularization, &mut ws.h_dense);
+        let h_diag =
+            inst.convexified_hessian(s, &w, settings.hessian_regularization, &mut ws.h_dense);
         // QP in w: min ½ wᵀBw + (g − B w_k)ᵀw s.t. A w ≤ b.
         bw[..s.n_z].copy_from_slice(&ws.h_dense.mul_vec(&w[..s.n_z]));
         for (i, hd) in h_diag.iter().enumerate() {
@@ -90,9 +91,6 @@ pub fn solve_from(
         }
         // Test convergence at the new point.
         kkt = inst.kkt_residuals(s, &w, &y);
-        if std::env::var_os("WDSMPC_TRACE").is_some() {
-            eprintln!("it {} alpha {alpha} |d| {:.3e} f {:.6} kkt {:?} qpit {}", info.iterations, linalg::norm_inf(&d), inst.objective(s,&w), kkt, qp.iterations);
-        }
         if kkt.max() <= settings.kkt_tolerance {
             status = SqpStatus::Converged;
             break;
@@ -169,5 +167,12 @@ fn rank(r: &SqpResult) -> (u8, f64) {
         SqpStatus::MaxIterations | SqpStatus::LineSearchFailed => 1,
         SqpStatus::Infeasible | SqpStatus::QpFailed => 2,
     };
-    (class, if r.objective.is_finite() { r.objective } else { f64::INFINITY })
+    (
+        class,
+        if r.objective.is_finite() {
+            r.objective
+        } else {
+            f64::INFINITY
+        },
+    )
 }
