@@ -245,10 +245,10 @@ mod tests {
     #[test]
     fn power_matches_a_hand_computation() {
         // q = 150: H = 55 − 0.00032·22500 = 47.8, η = 0.3 + 0.9 − 0.45 = 0.75,
-        // P = 9.81 · (150/3600) · 47.8 / 0.75 = 26.0508 kW.
+        // P = 9.81 · (150/3600) · 47.8 / 0.75 = 0.40875 · 47.8 / 0.75 = 26.0510 kW.
         let p = p1().power_kw(150.0);
         assert!((p.value - 9.81 * 150.0 / 3600.0 * 47.8 / 0.75).abs() < 1e-12);
-        assert!((p.value - 26.0508).abs() < 1e-4);
+        assert!((p.value - 26.0510).abs() < 1e-9);
     }
 
     #[test]
@@ -285,6 +285,34 @@ mod tests {
             assert!((out.value - inside.value).abs() < 1e-8);
             assert!((out.d1 - inside.d1).abs() < 1e-8);
         }
+    }
+
+    #[test]
+    fn rk4_step_equals_the_affine_discrete_model() {
+        let net = crate::Problem::reference().network;
+        let dynamics = TankDynamics::new(&net, 1.0);
+        let (x, u, d) = ([2.8, 3.2], [40.0, 110.0, 90.0, 60.0], [30.0, 50.0, 60.0]);
+        let rk4 = dynamics.rk4_step(&x, &u, &d);
+        let affine = dynamics.step(&x, &u, &d);
+        // By hand: T1 gains P1 − V1 − d1 = 90 − 40 − 30 = 20 m³/h over 150 m²;
+        // T2 gains V1 + P2 − V2 = 40 + 60 − 110 = −10 m³/h over 250 m².
+        let by_hand = [2.8 + 20.0 / 150.0, 3.2 - 10.0 / 250.0];
+        for i in 0..2 {
+            assert!((rk4[i] - affine[i]).abs() < 1e-14);
+            assert!((rk4[i] - by_hand[i]).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn balance_parametrisation_meets_the_junction_exactly() {
+        let net = crate::Problem::reference().network;
+        let b = JunctionBalance::new(&net);
+        assert_eq!(b.n_free(), 3);
+        let d = [30.0, 50.0, 60.0];
+        let u = b.input(&d, &[12.0, -4.0, 7.5]);
+        // V2 = d2 + d3, the free coordinates are V1, P1, P2 themselves.
+        assert_eq!(u, vec![12.0, 110.0, -4.0, 7.5]);
+        assert!(b.residual(&u, &d) == 0.0);
     }
 
     #[test]
