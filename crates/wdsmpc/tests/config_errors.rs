@@ -306,7 +306,7 @@ fn bad_solver_setting_is_rejected() {
         &["controller.solver.kkt_tolerance", "-1"],
     );
     rejects(
-        &edited("starts = [\"warm\", \"midrange\"]", "starts = []"),
+        &edited("starts = [\"warm\", \"hold\"]", "starts = []"),
         &["controller.solver.starts"],
     );
 }

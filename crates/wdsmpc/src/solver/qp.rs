@@ -114,6 +114,7 @@ fn clarabel_settings(qp: &QpSettings) -> DefaultSettings<f64> {
         .tol_gap_abs(qp.tolerance)
         .tol_gap_rel(qp.tolerance)
         .tol_feas(qp.tolerance)
+        .iterative_refinement_enable(qp.iterative_refinement)
         .build()
         .expect("valid Clarabel settings")
 }

@@ -41,6 +41,9 @@ pub struct QpSettings {
     /// Clarabel's gap and feasibility tolerances.
     pub tolerance: f64,
     pub max_iterations: u32,
+    /// Clarabel's iterative refinement of each KKT solve. Off by default: on this problem class
+    /// it costs about a third of the QP time and the SQP's KKT test already guards accuracy.
+    pub iterative_refinement: bool,
 }
 
 impl Default for QpSettings {
@@ -49,6 +52,7 @@ impl Default for QpSettings {
             backend: QpBackend::Clarabel,
             tolerance: 1e-9,
             max_iterations: 200,
+            iterative_refinement: false,
         }
     }
 }
@@ -80,7 +84,7 @@ impl Default for SqpSettings {
             max_backtracks: 30,
             armijo: 1e-4,
             hessian_regularization: 1e-8,
-            starts: vec![StartPoint::Warm, StartPoint::Midrange],
+            starts: vec![StartPoint::Warm, StartPoint::Hold],
             qp: QpSettings::default(),
         }
     }
