@@ -294,6 +294,26 @@ fn print_table(problem: &Problem, runs: &[(ClosedLoopResult, StrategySummary)]) 
         }
         println!("{line}");
     }
+    if runs.iter().any(|(_, s)| s.nmae_vs_none_pct.is_some()) {
+        let mut line = format!("{:<8} {:>25}", "", "NMAE vs none % (range-normalised)");
+        for v in &vars {
+            line.push_str(&format!(" {v:>6}"));
+        }
+        println!("{line}");
+        for (run, s) in runs.iter().filter(|(_, s)| s.nmae_vs_none_pct.is_some()) {
+            let nmae = s.nmae_vs_none_pct.as_ref().expect("filtered");
+            let mut line = format!("{:<8} {:>25}", run.strategy.name(), "");
+            for v in &vars {
+                let cell = nmae
+                    .get(v)
+                    .copied()
+                    .flatten()
+                    .map_or("n/a".to_string(), |x| format!("{x:.2}"));
+                line.push_str(&format!(" {cell:>6}"));
+            }
+            println!("{line}");
+        }
+    }
     for (run, s) in runs {
         let not_converged: usize = s
             .status_counts

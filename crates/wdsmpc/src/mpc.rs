@@ -214,16 +214,16 @@ impl Mpc {
     pub fn step(&mut self, data: OcpData) -> MpcStep {
         let inst = self.structure.instance(data);
         let s = &self.structure;
-        let starts: Vec<(StartPoint, Vec<f64>)> = self
-            .settings
-            .starts
-            .iter()
-            .map(|&start| {
-                let v = self.start_sequence(start, &inst.data);
-                let z = s.map.reduce(&v, &inst.data.v_prev);
-                (start, inst.with_optimal_slacks(s, &z))
-            })
-            .collect();
+        let mut starts: Vec<(StartPoint, Vec<f64>)> = Vec::new();
+        for &start in &self.settings.starts {
+            let v = self.start_sequence(start, &inst.data);
+            let z = s.map.reduce(&v, &inst.data.v_prev);
+            let w0 = inst.with_optimal_slacks(s, &z);
+            // Without a previous plan the warm start is the hold start: solve it once.
+            if !starts.iter().any(|(_, w)| *w == w0) {
+                starts.push((start, w0));
+            }
+        }
         let result = solver::solve(s, &inst, &starts, &self.settings, &mut self.workspace);
         let usable = match result.status {
             SqpStatus::Converged => true,
