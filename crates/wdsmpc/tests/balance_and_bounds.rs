@@ -1,0 +1,55 @@
+//! Property tests: from random measured levels, previous inputs and hours, every strategy's plan
+//! meets the junction balance to 1e-9 at every step of the horizon, respects every hard bound,
+//! and its first input is what the controller applies.
+
+use proptest::prelude::*;
+use wdsmpc::model::JunctionBalance;
+use wdsmpc::mpc::Mpc;
+use wdsmpc::{Problem, Strategy};
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+    #[test]
+    fn plans_meet_the_balance_and_the_bounds(
+        strategy_index in 0usize..4,
+        hour in 0usize..72,
+        fill in proptest::collection::vec(0.0f64..1.0, 2),
+        prev in proptest::collection::vec(0.0f64..1.0, 4),
+    ) {
+        let problem = Problem::reference();
+        let net = &problem.network;
+        let sc = &problem.scenario;
+        let strategy = Strategy::ALL[strategy_index];
+        // Levels anywhere in the tank (safety band possibly violated); previous inputs anywhere in range.
+        let levels: Vec<f64> = net.tanks.iter().zip(&fill)
+            .map(|(t, f)| t.level_min_m + 0.05 + f * (t.level_max_m - t.level_min_m - 0.1))
+            .collect();
+        let u_prev: Vec<f64> = net.actuators.iter().zip(&prev)
+            .map(|(a, f)| a.flow_min_m3h + f * (a.flow_max_m3h - a.flow_min_m3h))
+            .collect();
+        let mut mpc = Mpc::new(net, sc.sample_time_h, &problem.controller, strategy).unwrap();
+        let data = mpc.data_at(sc, hour, &levels, &u_prev).unwrap();
+        let demands = data.demands.clone();
+        let step = mpc.step(data);
+        let balance = JunctionBalance::new(net);
+        prop_assert!(balance.residual(&step.input, &demands[0]) <= 1e-9);
+        if !step.outcome.fallback {
+            prop_assert_eq!(&step.input, &step.plan.inputs[0]);
+            for (j, u) in step.plan.inputs.iter().enumerate() {
+                prop_assert!(balance.residual(u, &demands[j]) <= 1e-9, "balance at step {}", j);
+                for (a, &q) in net.actuators.iter().zip(u) {
+                    prop_assert!(q >= a.flow_min_m3h - 1e-6 && q <= a.flow_max_m3h + 1e-6, "{} = {}", a.id, q);
+                }
+            }
+            for h in &step.plan.levels {
+                for (t, &x) in net.tanks.iter().zip(h) {
+                    prop_assert!(x >= t.level_min_m - 1e-6 && x <= t.level_max_m + 1e-6, "{} = {}", t.id, x);
+                }
+            }
+        }
+        for (a, &q) in net.actuators.iter().zip(&step.input) {
+            prop_assert!(q >= a.flow_min_m3h - 1e-6 && q <= a.flow_max_m3h + 1e-6);
+        }
+    }
+}
