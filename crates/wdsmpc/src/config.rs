@@ -767,8 +767,7 @@ fn check_balance_feasible(
             continue;
         }
         if !crate::solver::qp::balance_is_feasible(&balance, &d, &lo, &hi) {
-            let mut junctions: Vec<&str> = network.junctions.iter().map(|s| s.as_str()).collect();
-            junctions.dedup();
+            let junctions: Vec<&str> = network.junctions.iter().map(|s| s.as_str()).collect();
             return Err(ConfigError::InfeasibleBalance {
                 step: k,
                 hour: scenario.hour_of(k),
