@@ -17,6 +17,20 @@
 //! with `P_p(q) = γ/1000 · q/3600 · H(q)/η(q)` the pump power. The modules follow the data:
 //! [`network`] → [`scenario`] → [`model`] → [`blocking`] → [`ocp`] → [`solver`] → [`mpc`] →
 //! [`sim`] → [`metrics`] → [`output`]; [`config`] turns a TOML file into a validated [`Problem`].
+//!
+//! ```
+//! use wdsmpc::{mpc::Mpc, Problem, Strategy};
+//!
+//! // The reference problem of the spec, and the plan an operator would get at hour 7.
+//! let problem = Problem::reference();
+//! let sc = &problem.scenario;
+//! let mut mpc = Mpc::new(&problem.network, sc.sample_time_h, &problem.controller, Strategy::Idib)?;
+//! let data = mpc.data_at(sc, 7, &sc.initial_levels_m, &sc.input_prev_m3h)?;
+//! let step = mpc.step(data);
+//! assert_eq!(step.outcome.label(), "converged");
+//! assert_eq!(step.plan.inputs.len(), 24); // one input vector [V1, V2, P1, P2] per hour
+//! # Ok::<(), wdsmpc::mpc::MpcError>(())
+//! ```
 
 pub mod blocking;
 pub mod config;
