@@ -15,6 +15,33 @@ use wdsmpc::sim::{self, ClosedLoopResult};
 use wdsmpc::solver::StartPoint;
 use wdsmpc::{config, output, Problem, Strategy};
 
+/// `println!` that ends the program quietly when stdout is closed (e.g. piped into `head`)
+/// instead of panicking. Output files are always written before anything is printed.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let line = format!($($arg)*);
+        if let Err(e) = writeln!(std::io::stdout(), "{line}") {
+            if e.kind() == std::io::ErrorKind::BrokenPipe {
+                std::process::exit(0);
+            }
+        }
+    }};
+}
+
+/// `print!` with the same treatment as [`outln!`].
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let text = format!($($arg)*);
+        if let Err(e) = write!(std::io::stdout(), "{text}") {
+            if e.kind() == std::io::ErrorKind::BrokenPipe {
+                std::process::exit(0);
+            }
+        }
+    }};
+}
+
 #[derive(Parser)]
 #[command(
     name = "wdsmpc",
@@ -96,13 +123,13 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::DefaultConfig => {
-            print!("{}", config::DEFAULT_CONFIG_TOML);
+            out!("{}", config::DEFAULT_CONFIG_TOML);
             Ok(())
         }
         Command::Validate => {
             let problem = load(cli.config.as_deref())?;
             let n = &problem.network;
-            println!(
+            outln!(
                 "valid: network \"{}\" with {} tanks, {} pumps, {} valves, {} junctions, {} demands; \
                  {} steps of {} h, horizon {}, strategy {}",
                 n.name,
@@ -127,9 +154,9 @@ fn run(cli: Cli) -> Result<()> {
             let run = closed_loop(&problem, strategy)?;
             let summary = metrics::summarise(&problem.network, &run);
             let runs = vec![(run, summary)];
-            print_table(&problem, &runs);
             let files = output::write_run_files(&out, &problem, &runs)
                 .with_context(|| format!("writing the results to {}", out.display()))?;
+            print_table(&problem, &runs);
             print_written(&files);
             Ok(())
         }
@@ -140,9 +167,9 @@ fn run(cli: Cli) -> Result<()> {
                 list.insert(0, Strategy::None);
             }
             let runs = compare(&problem, &list)?;
-            print_table(&problem, &runs);
             let files = output::write_run_files(&out, &problem, &runs)
                 .with_context(|| format!("writing the results to {}", out.display()))?;
+            print_table(&problem, &runs);
             print_written(&files);
             Ok(())
         }
@@ -262,7 +289,7 @@ fn print_table(problem: &Problem, runs: &[(ClosedLoopResult, StrategySummary)]) 
     for v in &vars {
         header.push_str(&format!(" {v:>6}"));
     }
-    println!("{header}");
+    outln!("{header}");
     for (run, s) in runs {
         let reduction = s
             .time_reduction_vs_none
@@ -282,36 +309,28 @@ fn print_table(problem: &Problem, runs: &[(ClosedLoopResult, StrategySummary)]) 
         }
         line.push_str(&" ".repeat(16));
         for v in &vars {
-            let cell = match &s.mape_vs_none_pct {
-                None => "-".to_string(),
-                Some(m) => m
-                    .get(v)
-                    .copied()
-                    .flatten()
-                    .map_or("n/a".to_string(), |x| format!("{x:.2}")),
-            };
-            line.push_str(&format!(" {cell:>6}"));
+            line.push_str(&format!(
+                " {:>6}",
+                percent_cell(s.mape_vs_none_pct.as_ref(), v)
+            ));
         }
-        println!("{line}");
+        outln!("{line}");
     }
     if runs.iter().any(|(_, s)| s.nmae_vs_none_pct.is_some()) {
         let mut line = format!("{:<8} {:>25}", "", "NMAE vs none % (range-normalised)");
         for v in &vars {
             line.push_str(&format!(" {v:>6}"));
         }
-        println!("{line}");
+        outln!("{line}");
         for (run, s) in runs.iter().filter(|(_, s)| s.nmae_vs_none_pct.is_some()) {
-            let nmae = s.nmae_vs_none_pct.as_ref().expect("filtered");
             let mut line = format!("{:<8} {:>25}", run.strategy.name(), "");
             for v in &vars {
-                let cell = nmae
-                    .get(v)
-                    .copied()
-                    .flatten()
-                    .map_or("n/a".to_string(), |x| format!("{x:.2}"));
-                line.push_str(&format!(" {cell:>6}"));
+                line.push_str(&format!(
+                    " {:>6}",
+                    percent_cell(s.nmae_vs_none_pct.as_ref(), v)
+                ));
             }
-            println!("{line}");
+            outln!("{line}");
         }
     }
     for (run, s) in runs {
@@ -322,15 +341,20 @@ fn print_table(problem: &Problem, runs: &[(ClosedLoopResult, StrategySummary)]) 
             .map(|(_, v)| v)
             .sum();
         if not_converged > 0 {
-            println!(
+            outln!(
                 "warning: {}: {} of {} steps did not converge ({:?})",
-                run.strategy, not_converged, s.steps, s.status_counts
+                run.strategy,
+                not_converged,
+                s.steps,
+                s.status_counts
             );
         }
         if s.band_violation_steps > 0 {
-            println!(
+            outln!(
                 "warning: {}: the safety band was violated at {} steps (at most {:.3} m)",
-                run.strategy, s.band_violation_steps, s.max_band_violation_m
+                run.strategy,
+                s.band_violation_steps,
+                s.max_band_violation_m
             );
         }
         if let Some(skipped) = &s.mape_skipped_samples {
@@ -340,7 +364,7 @@ fn print_table(problem: &Problem, runs: &[(ClosedLoopResult, StrategySummary)]) 
                 .map(|(k, n)| format!("{k}: {n}"))
                 .collect();
             if !skipped.is_empty() {
-                println!(
+                outln!(
                     "note: {}: MAPE skipped samples where |none| < {} ({})",
                     run.strategy,
                     metrics::MAPE_SKIP_BELOW,
@@ -351,9 +375,22 @@ fn print_table(problem: &Problem, runs: &[(ClosedLoopResult, StrategySummary)]) 
     }
 }
 
+/// A table cell for a per-variable percentage: `-` without a comparison, `n/a` where the metric
+/// is undefined (every sample skipped, or a constant reference).
+fn percent_cell(values: Option<&BTreeMap<String, Option<f64>>>, var: &str) -> String {
+    match values {
+        None => "-".to_string(),
+        Some(m) => m
+            .get(var)
+            .copied()
+            .flatten()
+            .map_or("n/a".to_string(), |x| format!("{x:.2}")),
+    }
+}
+
 fn print_written(files: &[PathBuf]) {
     let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
-    println!("wrote {}", names.join(", "));
+    outln!("wrote {}", names.join(", "));
 }
 
 /// Parses `ID=value,ID=value` against the known ids (in order); missing ids take `default`.
@@ -442,7 +479,7 @@ fn plan(
     let data = mpc.data_at(sc, k, &h0, &u_prev)?;
     let step = mpc.step(data);
     let json = output::plan_json(problem, strategy, &step);
-    println!("{}", serde_json::to_string_pretty(&json)?);
+    outln!("{}", serde_json::to_string_pretty(&json)?);
     Ok(())
 }
 
@@ -534,7 +571,7 @@ fn bench(
             }
         }
     }
-    println!(
+    outln!(
         "{:<6} {:<24} {:<16} {:>10} {:>10} {:>10} {:>7} {:>9} {:>11}",
         "strat",
         "mode",
@@ -547,7 +584,7 @@ fn bench(
         "total cost"
     );
     for r in &rows {
-        println!(
+        outln!(
             "{:<6} {:<24} {:<16} {:>10.3} {:>10.3} {:>10.3} {:>7.1} {:>5}/{:<3} {:>11}",
             r.strategy,
             r.mode,
@@ -567,7 +604,7 @@ fn bench(
     }
     let ratios = bench_ratios(&rows);
     for (k, v) in &ratios {
-        println!("{k}: {v:.3}");
+        outln!("{k}: {v:.3}");
     }
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -580,7 +617,7 @@ fn bench(
     });
     output::write_atomic(out, serde_json::to_string_pretty(&json)?.as_bytes())
         .with_context(|| format!("writing {}", out.display()))?;
-    println!("wrote {}", out.display());
+    outln!("wrote {}", out.display());
     Ok(())
 }
 
