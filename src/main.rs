@@ -15,31 +15,28 @@ use wdsmpc::sim::{self, ClosedLoopResult};
 use wdsmpc::solver::StartPoint;
 use wdsmpc::{config, output, Problem, Strategy};
 
-/// `println!` that ends the program quietly when stdout is closed (e.g. piped into `head`)
+/// `print!` that ends the program quietly when stdout is closed (e.g. piped into `head`)
 /// instead of panicking. Output files are always written before anything is printed.
-macro_rules! outln {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        let line = format!($($arg)*);
-        if let Err(e) = writeln!(std::io::stdout(), "{line}") {
-            if e.kind() == std::io::ErrorKind::BrokenPipe {
-                std::process::exit(0);
-            }
-        }
-    }};
+macro_rules! out {
+    ($($arg:tt)*) => {
+        write_stdout(&format!($($arg)*))
+    };
 }
 
-/// `print!` with the same treatment as [`outln!`].
-macro_rules! out {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        let text = format!($($arg)*);
-        if let Err(e) = write!(std::io::stdout(), "{text}") {
-            if e.kind() == std::io::ErrorKind::BrokenPipe {
-                std::process::exit(0);
-            }
+/// `println!` with the same treatment as [`out!`].
+macro_rules! outln {
+    ($($arg:tt)*) => {
+        write_stdout(&format!("{}\n", format!($($arg)*)))
+    };
+}
+
+fn write_stdout(text: &str) {
+    use std::io::Write as _;
+    if let Err(e) = std::io::stdout().write_all(text.as_bytes()) {
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            std::process::exit(0);
         }
-    }};
+    }
 }
 
 #[derive(Parser)]
@@ -528,12 +525,19 @@ fn bench(
             let run = closed_loop(p, s)?;
             let summary = metrics::summarise(&p.network, &run);
             let times: Vec<f64> = run.records.iter().map(|r| r.solve_time_s).collect();
+            let iterations: Vec<usize> = run.records.iter().map(|r| r.sqp_iterations).collect();
+            let converged = run
+                .records
+                .iter()
+                .filter(|r| r.outcome.label() == "converged")
+                .count();
             rows.push(bench_row(
                 s,
                 mode,
                 &p.controller.solver.starts,
                 &times,
-                &run,
+                &iterations,
+                converged,
                 summary.total_cost,
             ));
             if mode.starts_with("warm (") {
@@ -552,22 +556,18 @@ fn bench(
                     let data = mpc.data_at(&p.scenario, r.step, &r.levels, &u_prev)?;
                     let st = mpc.step(data);
                     cold_times.push(st.result.info.solve_time_s);
-                    cold_iters.push(st.result.info.iterations as f64);
+                    cold_iters.push(st.result.info.iterations);
                     converged += usize::from(st.outcome.label() == "converged");
                 }
-                let stats = metrics::TimeStats::of(&cold_times);
-                rows.push(BenchRow {
-                    strategy: s.name().into(),
-                    mode: "cold (fresh controller)".into(),
-                    starts: configured.iter().map(|x| x.name()).collect(),
-                    steps: cold_times.len(),
-                    median_ms: 1e3 * stats.median,
-                    mean_ms: 1e3 * stats.mean,
-                    max_ms: 1e3 * stats.max,
-                    sqp_iterations_mean: cold_iters.iter().sum::<f64>() / cold_iters.len() as f64,
+                rows.push(bench_row(
+                    s,
+                    "cold (fresh controller)",
+                    &configured,
+                    &cold_times,
+                    &cold_iters,
                     converged,
-                    total_cost: f64::NAN,
-                });
+                    f64::NAN,
+                ));
             }
         }
     }
@@ -621,12 +621,15 @@ fn bench(
     Ok(())
 }
 
+/// One bench row from the per-step solve times, SQP iterations and convergence of a sequence of
+/// steps.
 fn bench_row(
     s: Strategy,
     mode: &str,
     starts: &[StartPoint],
     times: &[f64],
-    run: &ClosedLoopResult,
+    iterations: &[usize],
+    converged: usize,
     total_cost: f64,
 ) -> BenchRow {
     let stats = metrics::TimeStats::of(times);
@@ -638,17 +641,9 @@ fn bench_row(
         median_ms: 1e3 * stats.median,
         mean_ms: 1e3 * stats.mean,
         max_ms: 1e3 * stats.max,
-        sqp_iterations_mean: run
-            .records
-            .iter()
-            .map(|r| r.sqp_iterations as f64)
-            .sum::<f64>()
-            / run.records.len().max(1) as f64,
-        converged: run
-            .records
-            .iter()
-            .filter(|r| r.outcome.label() == "converged")
-            .count(),
+        sqp_iterations_mean: iterations.iter().sum::<usize>() as f64
+            / iterations.len().max(1) as f64,
+        converged,
         total_cost,
     }
 }

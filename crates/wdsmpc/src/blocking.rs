@@ -234,7 +234,7 @@ impl BlockingMap {
 }
 
 /// `L M` with `L` the lower-triangular matrix of ones (running sums down the columns).
-fn cumulative_sum(m: &Mat) -> Mat {
+pub(crate) fn cumulative_sum(m: &Mat) -> Mat {
     let mut out = m.clone();
     for j in 1..m.rows() {
         for i in 0..m.cols() {

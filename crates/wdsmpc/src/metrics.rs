@@ -29,7 +29,7 @@ pub fn stage_cost(
     let mut cost = w.economic * energy_cost_eur;
     for (t, &h) in network.tanks.iter().zip(levels_next) {
         cost += w.safety * (h - t.level_ref_m).powi(2);
-        let v = (t.safety_min_m - h).max(h - t.safety_max_m).max(0.0);
+        let v = t.band_violation_m(h);
         cost += sp.linear * v + sp.quadratic * v * v;
     }
     let du2: f64 = u.iter().zip(u_prev).map(|(a, b)| (a - b).powi(2)).sum();

@@ -28,6 +28,15 @@ pub struct Tank {
     pub level_ref_m: f64,
 }
 
+impl Tank {
+    /// How far `level_m` lies outside the safety band `[safety_min_m, safety_max_m]` (0 inside).
+    pub fn band_violation_m(&self, level_m: f64) -> f64 {
+        (self.safety_min_m - level_m)
+            .max(level_m - self.safety_max_m)
+            .max(0.0)
+    }
+}
+
 #[derive(Clone, Debug)]
 pub enum ActuatorKind {
     /// A flow-control valve: the flow is set directly.

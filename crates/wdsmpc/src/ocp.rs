@@ -164,15 +164,8 @@ impl OcpStructure {
         let n = &balance.n;
         let fn_ = dynamics.f_u.mul(n); // nt × nv: level change per unit of v
 
-        let cumulative = {
-            let mut c = map.s.clone();
-            for j in 1..np {
-                for i in 0..nb {
-                    c[(j, i)] += c[(j - 1, i)];
-                }
-            }
-            c
-        };
+        // Levels after step j sum the inputs of steps 0..=j.
+        let cumulative = crate::blocking::cumulative_sum(&map.s);
         let mut gu = Mat::zeros(np * nu, n_z);
         let mut gd = Mat::zeros(np * nu, n_z);
         let mut gh = Mat::zeros(np * nt, n_z);

@@ -109,7 +109,7 @@ pub fn run_closed_loop_with(
             .tanks
             .iter()
             .zip(&next)
-            .map(|(t, &h)| (t.safety_min_m - h).max(h - t.safety_max_m).max(0.0))
+            .map(|(t, &h)| t.band_violation_m(h))
             .collect();
         let stage_cost =
             crate::metrics::stage_cost(network, controller, energy_cost_eur, &next, &u, &u_prev);
