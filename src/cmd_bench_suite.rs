@@ -310,7 +310,7 @@ pub fn run_case(config: Option<&Path>, args: &CaseArgs) -> Result<()> {
         tanks: net.n_tanks(),
         inputs: net.n_inputs(),
         free_inputs: JunctionBalance::new(net).n_free(),
-        decision_variables: mpc.structure.n_w,
+        decision_variables: mpc.n_variables(),
         block_lengths: problem.controller.block_lengths.clone(),
     });
     let plant = TankDynamics::new(net, sc.sample_time_h);

@@ -68,7 +68,7 @@ pub fn replay(
         hour: sc.hour_of(step),
         levels0: run.records[step].levels.clone(),
         mpc_step,
-        block_starts: mpc.structure.map.starts(),
+        block_starts: mpc.map().starts(),
         applied_mismatch_m3h,
     })
 }

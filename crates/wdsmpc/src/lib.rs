@@ -46,6 +46,7 @@ pub mod output;
 pub mod scenario;
 pub mod sim;
 pub mod solver;
+pub mod stagewise;
 
 pub use blocking::Strategy;
 pub use config::{ConfigError, ConfigSpec, Problem};

@@ -232,6 +232,20 @@ pub fn row_and_null_space(e: &Mat) -> RowNullSpace {
     }
 }
 
+/// Indices of a maximal set of linearly independent rows of `e`, chosen greedily in row order
+/// (the rows that [`row_and_null_space`] turns into its row basis).
+pub fn independent_rows(e: &Mat) -> Vec<usize> {
+    let mut basis: Vec<Vec<f64>> = Vec::new();
+    let mut kept = Vec::new();
+    for i in 0..e.rows() {
+        if let Some(b) = orthonormalise(e.row(i), &basis, 1e-10) {
+            basis.push(b);
+            kept.push(i);
+        }
+    }
+    kept
+}
+
 /// The Moore–Penrose pseudo-inverse `E⁺` (n × m) of `e` (m × n), from its row space:
 /// with `R` the orthonormal row basis and `C = E Rᵀ`, `E⁺ = Rᵀ (CᵀC)⁻¹ Cᵀ`.
 pub fn pseudo_inverse(e: &Mat, spaces: &RowNullSpace) -> Mat {

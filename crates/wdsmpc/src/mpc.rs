@@ -9,10 +9,15 @@
 use serde::{Deserialize, Serialize};
 
 use crate::blocking::{BlockingError, BlockingMap, Strategy};
+use crate::model::JunctionBalance;
 use crate::network::Network;
-use crate::ocp::{KktResiduals, ObjectiveParts, OcpData, OcpInstance, OcpStructure};
+use crate::ocp::{KktResiduals, ObjectiveParts, OcpData, OcpStructure};
 use crate::scenario::Scenario;
-use crate::solver::{self, qp, SqpResult, SqpSettings, SqpStatus, SqpWorkspace, StartPoint};
+use crate::solver::{
+    self, qp, CondensedSqp, QpFormulation, SqpResult, SqpSettings, SqpStatus, SqpWorkspace,
+    StartPoint,
+};
+use crate::stagewise::{StagewiseSqp, StagewiseStructure, StagewiseWorkspace};
 
 /// Weights of the objective's terms.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -102,13 +107,34 @@ pub enum MpcError {
     },
 }
 
+/// The OCP in the form the settings chose, with its solver workspace.
+enum Formulation {
+    /// In the blocked inputs ([`OcpStructure`]): condensed or lifted QP, dense or Clarabel.
+    Condensed {
+        structure: Box<OcpStructure>,
+        workspace: SqpWorkspace,
+    },
+    /// In the actuator flows, nothing condensed ([`StagewiseStructure`]).
+    Stagewise {
+        structure: Box<StagewiseStructure>,
+        workspace: StagewiseWorkspace,
+    },
+}
+
 /// A receding-horizon controller for one strategy.
 pub struct Mpc {
-    pub structure: OcpStructure,
+    form: Formulation,
     settings: SqpSettings,
-    workspace: SqpWorkspace,
     /// The free-input sequence of the last plan (Np · n_v), for the warm start.
     last_plan_v: Option<Vec<f64>>,
+}
+
+/// What both formulations share, by reference.
+struct Common<'a> {
+    map: &'a BlockingMap,
+    balance: &'a JunctionBalance,
+    input_lo: &'a [f64],
+    input_hi: &'a [f64],
 }
 
 impl Mpc {
@@ -123,25 +149,74 @@ impl Mpc {
             controller.horizon,
             controller.block_lengths.as_deref(),
         )?;
-        let structure = OcpStructure::new(
-            network,
-            sample_time_h,
-            &controller.weights,
-            &controller.slack_penalty,
-            map,
-        );
-        let workspace = SqpWorkspace::new(&structure, &controller.solver);
+        let (weights, slack) = (&controller.weights, &controller.slack_penalty);
+        let form = if controller.solver.qp.formulation == QpFormulation::Stagewise {
+            let structure = StagewiseStructure::new(network, sample_time_h, weights, slack, map);
+            let workspace = structure.qp_solver(&controller.solver.qp);
+            Formulation::Stagewise {
+                structure: Box::new(structure),
+                workspace,
+            }
+        } else {
+            let structure = OcpStructure::new(network, sample_time_h, weights, slack, map);
+            let workspace = SqpWorkspace::new(&structure, &controller.solver);
+            Formulation::Condensed {
+                structure: Box::new(structure),
+                workspace,
+            }
+        };
         Ok(Mpc {
-            structure,
+            form,
             settings: controller.solver.clone(),
-            workspace,
             last_plan_v: None,
         })
     }
 
-    /// Replaces the QP backend (a seam for tests: a backend that fails on purpose).
+    /// The blocking map of the controller's strategy.
+    pub fn map(&self) -> &BlockingMap {
+        self.common().map
+    }
+
+    /// The condensed OCP, unless the stage-wise formulation was chosen.
+    pub fn condensed(&self) -> Option<&OcpStructure> {
+        match &self.form {
+            Formulation::Condensed { structure, .. } => Some(structure),
+            Formulation::Stagewise { .. } => None,
+        }
+    }
+
+    /// Number of variables of the OCP as solved (blocked inputs and slacks when condensed; all
+    /// flows, levels and slacks when stage-wise).
+    pub fn n_variables(&self) -> usize {
+        match &self.form {
+            Formulation::Condensed { structure, .. } => structure.n_w,
+            Formulation::Stagewise { structure, .. } => structure.n_x,
+        }
+    }
+
+    fn common(&self) -> Common<'_> {
+        match &self.form {
+            Formulation::Condensed { structure: s, .. } => Common {
+                map: &s.map,
+                balance: &s.balance,
+                input_lo: &s.input_lo,
+                input_hi: &s.input_hi,
+            },
+            Formulation::Stagewise { structure: s, .. } => Common {
+                map: &s.map,
+                balance: &s.balance,
+                input_lo: &s.input_lo,
+                input_hi: &s.input_hi,
+            },
+        }
+    }
+
+    /// Replaces the QP backend of the condensed formulation (a seam for tests: a backend that
+    /// fails on purpose). Does nothing for the stage-wise formulation.
     pub fn set_qp_solver(&mut self, qp: Box<dyn crate::solver::qp::QpSolver>) {
-        self.workspace.qp = qp;
+        if let Formulation::Condensed { workspace, .. } = &mut self.form {
+            workspace.qp = qp;
+        }
     }
 
     /// Forgets the previous plan (the next step starts cold).
@@ -157,7 +232,7 @@ impl Mpc {
         levels: &[f64],
         u_prev: &[f64],
     ) -> Result<OcpData, MpcError> {
-        let np = self.structure.horizon;
+        let np = self.map().horizon;
         if k + np > scenario.available_steps() {
             return Err(MpcError::HorizonBeyondScenario {
                 step: k,
@@ -169,7 +244,7 @@ impl Mpc {
             start_step: k,
             level0: levels.to_vec(),
             u_prev: u_prev.to_vec(),
-            v_prev: self.structure.balance.free_coordinates(u_prev),
+            v_prev: self.common().balance.free_coordinates(u_prev),
             demands: (k..k + np).map(|j| scenario.demand_m3h(j)).collect(),
             tariff: (k..k + np)
                 .map(|j| scenario.tariff_eur_per_kwh(j))
@@ -179,8 +254,8 @@ impl Mpc {
 
     /// The free-input sequence (Np · n_v) a starting point proposes.
     fn start_sequence(&self, start: StartPoint, data: &OcpData) -> Vec<f64> {
-        let s = &self.structure;
-        let (np, nv) = (s.horizon, s.n_free);
+        let s = self.common();
+        let (np, nv) = (s.map.horizon, s.balance.n_free());
         let hold: Vec<f64> = (0..np).flat_map(|_| data.v_prev.iter().copied()).collect();
         match start {
             StartPoint::Warm => match &self.last_plan_v {
@@ -196,7 +271,7 @@ impl Mpc {
                 let mid: Vec<f64> = s
                     .input_lo
                     .iter()
-                    .zip(&s.input_hi)
+                    .zip(s.input_hi)
                     .map(|(lo, hi)| 0.5 * (lo + hi))
                     .collect();
                 (0..np)
@@ -212,31 +287,79 @@ impl Mpc {
 
     /// Solves the OCP for `data` and returns the input to apply.
     pub fn step(&mut self, data: OcpData) -> MpcStep {
-        let inst = self.structure.instance(data);
-        let s = &self.structure;
-        let mut starts: Vec<(StartPoint, Vec<f64>)> = Vec::new();
-        for &start in &self.settings.starts {
-            let v = self.start_sequence(start, &inst.data);
-            let z = s.map.reduce(&v, &inst.data.v_prev);
-            let w0 = inst.with_optimal_slacks(s, &z);
-            // Without a previous plan the warm start is the hold start: solve it once.
-            if !starts.iter().any(|(_, w)| *w == w0) {
-                starts.push((start, w0));
+        let starts_z: Vec<(StartPoint, Vec<f64>)> = self
+            .settings
+            .starts
+            .iter()
+            .map(|&start| {
+                let v = self.start_sequence(start, &data);
+                (start, self.map().reduce(&v, &data.v_prev))
+            })
+            .collect();
+        let (result, plan, b_scale, z) = match &mut self.form {
+            Formulation::Condensed {
+                structure,
+                workspace,
+            } => {
+                let s: &OcpStructure = structure;
+                let inst = s.instance(data.clone());
+                let starts = distinct(
+                    starts_z
+                        .iter()
+                        .map(|(p, z)| (*p, inst.with_optimal_slacks(s, z))),
+                );
+                let mut problem = CondensedSqp {
+                    s,
+                    inst: &inst,
+                    ws: workspace,
+                };
+                let result = solver::solve(&mut problem, &starts, &self.settings);
+                let plan = Plan::new(
+                    &inst.data,
+                    inst.inputs(s, &result.w),
+                    inst.levels(s, &result.w),
+                    (s.n_inputs, s.n_tanks),
+                    inst.objective_parts(s, &result.w),
+                );
+                let z = result.w[..s.n_z].to_vec();
+                (result, plan, crate::linalg::norm_inf(&inst.b), z)
             }
-        }
-        let result = solver::solve(s, &inst, &starts, &self.settings, &mut self.workspace);
+            Formulation::Stagewise {
+                structure,
+                workspace,
+            } => {
+                let s: &StagewiseStructure = structure;
+                let inst = s.instance(data.clone());
+                let starts = distinct(starts_z.iter().map(|(p, z)| (*p, inst.point_of(s, z))));
+                let mut problem = StagewiseSqp {
+                    s,
+                    inst: &inst,
+                    ws: workspace,
+                };
+                let result = solver::solve(&mut problem, &starts, &self.settings);
+                let plan = Plan::new(
+                    &inst.data,
+                    inst.inputs(s, &result.w),
+                    inst.simulated_levels(s, &result.w),
+                    (s.n_inputs, s.n_tanks),
+                    inst.objective_parts(s, &result.w),
+                );
+                let z = inst.reduced_inputs(s, &result.w);
+                (result, plan, crate::linalg::norm_inf(&inst.b), z)
+            }
+        };
+        let mut plan = plan;
+        plan.kkt = result.kkt;
         let usable = match result.status {
             SqpStatus::Converged => true,
             // An unconverged but feasible iterate is a valid (if suboptimal) plan.
             SqpStatus::MaxIterations | SqpStatus::LineSearchFailed => {
-                result.violation <= 1e-6 * (1.0 + crate::linalg::norm_inf(&inst.b))
+                result.violation <= 1e-6 * (1.0 + b_scale)
             }
             SqpStatus::Infeasible | SqpStatus::QpFailed => false,
         };
-        let mut plan = self.plan_of(&inst, &result.w);
-        plan.kkt = result.kkt;
         if usable {
-            self.last_plan_v = Some(s.map.expand(&result.w[..s.n_z], &inst.data.v_prev));
+            self.last_plan_v = Some(self.map().expand(&z, &data.v_prev));
             return MpcStep {
                 input: plan.inputs[0].clone(),
                 outcome: StepOutcome {
@@ -253,7 +376,7 @@ impl Mpc {
             result.status.name(),
             result.info.message.as_deref().unwrap_or("no message")
         );
-        let input = self.fallback_input(&inst);
+        let input = self.fallback_input(&data);
         MpcStep {
             input,
             outcome: StepOutcome {
@@ -268,33 +391,49 @@ impl Mpc {
 
     /// The previous plan shifted (or the last input held), projected onto the bounds and the
     /// junction balance of the current demands.
-    fn fallback_input(&mut self, inst: &OcpInstance) -> Vec<f64> {
-        let s = &self.structure;
-        let v_seq = self.start_sequence(StartPoint::Warm, &inst.data);
-        let d0 = &inst.data.demands[0];
-        let target = s.balance.input(d0, &v_seq[..s.n_free]);
+    fn fallback_input(&mut self, data: &OcpData) -> Vec<f64> {
+        let v_seq = self.start_sequence(StartPoint::Warm, data);
+        let s = self.common();
+        let d0 = &data.demands[0];
+        let target = s.balance.input(d0, &v_seq[..s.balance.n_free()]);
         let input =
-            qp::project_input(&s.balance, d0, &target, &s.input_lo, &s.input_hi).unwrap_or(target);
+            qp::project_input(s.balance, d0, &target, s.input_lo, s.input_hi).unwrap_or(target);
         // Keep the shifted plan as the next warm start.
         self.last_plan_v = Some(v_seq);
         input
     }
+}
 
-    /// Inputs and levels of `w` over the horizon, with the objective and KKT residuals.
-    pub fn plan_of(&self, inst: &OcpInstance, w: &[f64]) -> Plan {
-        let s = &self.structure;
-        let u = inst.inputs(s, w);
-        let h = inst.levels(s, w);
-        let parts = inst.objective_parts(s, w);
+impl Plan {
+    /// The plan of inputs `u` and levels `h` (step-major, `sizes = (nu, nt)`).
+    fn new(
+        data: &OcpData,
+        u: Vec<f64>,
+        h: Vec<f64>,
+        sizes: (usize, usize),
+        parts: ObjectiveParts,
+    ) -> Plan {
         Plan {
-            start_step: inst.data.start_step,
-            inputs: u.chunks(s.n_inputs).map(|c| c.to_vec()).collect(),
-            levels: h.chunks(s.n_tanks).map(|c| c.to_vec()).collect(),
-            demands: inst.data.demands.clone(),
-            tariff: inst.data.tariff.clone(),
+            start_step: data.start_step,
+            inputs: u.chunks(sizes.0).map(|c| c.to_vec()).collect(),
+            levels: h.chunks(sizes.1).map(|c| c.to_vec()).collect(),
+            demands: data.demands.clone(),
+            tariff: data.tariff.clone(),
             objective: parts.total(),
             parts,
             kkt: KktResiduals::default(),
         }
     }
+}
+
+/// The starting points without repeats (without a previous plan the warm start is the hold
+/// start: it is solved once).
+fn distinct(starts: impl Iterator<Item = (StartPoint, Vec<f64>)>) -> Vec<(StartPoint, Vec<f64>)> {
+    let mut out: Vec<(StartPoint, Vec<f64>)> = Vec::new();
+    for (start, x) in starts {
+        if !out.iter().any(|(_, y)| *y == x) {
+            out.push((start, x));
+        }
+    }
+    out
 }

@@ -93,7 +93,7 @@ pub fn run_closed_loop_with(
     let clock = Instant::now();
     let (network, scenario, controller) =
         (&problem.network, &problem.scenario, &problem.controller);
-    let strategy = mpc.structure.map.strategy;
+    let strategy = mpc.map().strategy;
     let plant = TankDynamics::new(network, scenario.sample_time_h);
     let balance = JunctionBalance::new(network);
     let mut levels = scenario.initial_levels_m.clone();

@@ -42,7 +42,7 @@ fn returned_solutions_satisfy_kkt_checked_independently() {
             let data = mpc.data_at(sc, k, &h0, &u_prev).unwrap();
             let step = mpc.step(data.clone());
             assert_eq!(step.outcome.label(), "converged", "{tag}");
-            let s = &mpc.structure;
+            let s = mpc.condensed().expect("condensed formulation");
             let inst = s.instance(data.clone());
             let (w, y) = (&step.result.w, &step.result.y);
 

@@ -100,7 +100,7 @@ fn row_groups_reproduce_the_constraint_matrix() {
     let problem = Problem::reference();
     for strategy in Strategy::ALL {
         let mpc = controller(&problem, strategy, QpBackend::Clarabel);
-        let s = &mpc.structure;
+        let s = mpc.condensed().expect("condensed formulation");
         let groups = s.row_groups();
         assert_eq!(groups.n_rows, s.constraints.n_rows());
         let x: Vec<f64> = (0..s.n_w).map(|i| (i as f64 * 0.37).sin() * 10.0).collect();
@@ -140,7 +140,7 @@ proptest! {
         let mpc = controller(&problem, strategy, QpBackend::Clarabel);
         let (levels, u_prev) = common::random_state(&problem, &fill, &prev);
         let data = mpc.data_at(&problem.scenario, hour, &levels, &u_prev).unwrap();
-        let s = &mpc.structure;
+        let s = mpc.condensed().expect("condensed formulation");
         let inst = s.instance(data.clone());
         let w = common::hold_start(s, &inst, &data);
         let r = compare(s, &inst, &w, q_scale);

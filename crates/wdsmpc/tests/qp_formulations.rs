@@ -142,7 +142,7 @@ proptest! {
         let (mpc, data) = controller_at(
             &problem, strategy, QpFormulation::Lifted, hour, &fill, &prev,
         );
-        let s = &mpc.structure;
+        let s = mpc.condensed().expect("condensed formulation");
         let inst = s.instance(data.clone());
         let w = common::hold_start(s, &inst, &data);
         let r = both_qps(s, &inst, &w);

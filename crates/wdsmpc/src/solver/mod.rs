@@ -16,5 +16,5 @@ pub mod workspace;
 pub use info::{SqpInfo, StartReport};
 pub use result::{SqpResult, SqpStatus};
 pub use settings::{QpBackend, QpFormulation, QpSettings, SqpSettings, StartPoint};
-pub use sqp::{solve, solve_from};
+pub use sqp::{solve, solve_from, CondensedSqp, SqpProblem};
 pub use workspace::SqpWorkspace;

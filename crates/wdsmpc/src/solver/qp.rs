@@ -131,6 +131,9 @@ fn clarabel_settings(qp: &QpSettings) -> DefaultSettings<f64> {
 pub struct ClarabelQp {
     /// For each column of the dense block, the rows `r ≤ c` handed to Clarabel.
     dense_pattern: Vec<Vec<usize>>,
+    /// The upper-triangle pattern `(colptr, rowval)` of a Hessian given as sparse values
+    /// ([`ClarabelQp::sparse`]); `None` for the dense-block layouts.
+    sparse_pattern: Option<(Vec<usize>, Vec<usize>)>,
     /// Variables of the QP as the SQP states it.
     n: usize,
     /// Hessian diagonal of the variables appended by the lifting (empty when condensed).
@@ -181,6 +184,7 @@ impl ClarabelQp {
     ) -> Self {
         ClarabelQp {
             dense_pattern,
+            sparse_pattern: None,
             n,
             q_full: vec![0.0; n + lifted_diag.len()],
             lifted_diag,
@@ -204,7 +208,51 @@ impl ClarabelQp {
         self.p_values.extend_from_slice(&self.lifted_diag);
     }
 
+    /// A QP whose Hessian comes as values on a fixed upper-triangle CSC pattern
+    /// (`colptr`, `rowval`) over all `constraints.a.n` variables, with `n_equalities` equality
+    /// rows first; solved by [`ClarabelQp::solve_sparse`].
+    pub fn sparse(
+        colptr: Vec<usize>,
+        rowval: Vec<usize>,
+        constraints: Constraints,
+        n_equalities: usize,
+        settings: QpSettings,
+    ) -> Self {
+        let n = constraints.a.n;
+        let mut qp = Self::with_layout(
+            Vec::new(),
+            n,
+            constraints,
+            Vec::new(),
+            n_equalities,
+            settings,
+        );
+        qp.sparse_pattern = Some((colptr, rowval));
+        qp
+    }
+
+    /// Solves `min ½ xᵀ P x + qᵀ x s.t. A x = b` (the first rows) and `A x ≤ b` (the rest),
+    /// with `P`'s upper triangle given by `p_values` on the pattern of [`ClarabelQp::sparse`].
+    /// Returns all of `x` and every row's multiplier (equalities included).
+    pub fn solve_sparse(&mut self, p_values: &[f64], q: &[f64], b: &[f64]) -> QpOutcome {
+        self.p_values.clear();
+        self.p_values.extend_from_slice(p_values);
+        self.q_full.copy_from_slice(q);
+        self.b_full.clear();
+        self.b_full.extend_from_slice(b);
+        self.solve_current()
+    }
+
     fn p_matrix(&self) -> CscMatrix<f64> {
+        if let Some((colptr, rowval)) = &self.sparse_pattern {
+            return CscMatrix::new(
+                self.n,
+                self.n,
+                colptr.clone(),
+                rowval.clone(),
+                self.p_values.clone(),
+            );
+        }
         let n_total = self.n + self.lifted_diag.len();
         let mut colptr = vec![0];
         let mut rowval = Vec::with_capacity(self.p_values.len());
@@ -236,6 +284,17 @@ impl QpSolver for ClarabelQp {
         self.b_full.clear();
         self.b_full.resize(self.n_equalities, 0.0);
         self.b_full.extend_from_slice(b);
+        let mut out = self.solve_current();
+        out.x.truncate(self.n);
+        out.y.drain(..self.n_equalities.min(out.y.len()));
+        out
+    }
+}
+
+impl ClarabelQp {
+    /// Hands the current `p_values`, `q_full` and `b_full` to Clarabel (set up at the first
+    /// call, updated in place afterwards) and solves.
+    fn solve_current(&mut self) -> QpOutcome {
         if let Some(solver) = self.solver.as_mut() {
             if let Err(e) = solver
                 .update_P(&self.p_values)
@@ -259,10 +318,7 @@ impl QpSolver for ClarabelQp {
         }
         let solver = self.solver.as_mut().expect("set above");
         solver.solve();
-        let mut out = outcome(solver);
-        out.x.truncate(self.n);
-        out.y.drain(..self.n_equalities.min(out.y.len()));
-        out
+        outcome(solver)
     }
 }
 

@@ -53,6 +53,11 @@ pub enum QpFormulation {
     /// rows): a sparse, banded KKT system.
     #[default]
     Lifted,
+    /// Nothing condensed ([`crate::stagewise`]): the blocked quantities in actuator flows, the
+    /// levels and the slacks as variables, every row sparse, the junction balance as equality
+    /// rows; no dense matrix of the horizon's size is formed. For large networks and long
+    /// horizons; Clarabel only.
+    Stagewise,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -166,6 +171,13 @@ impl SqpSettings {
         }
         if self.qp.max_iterations == 0 {
             return bad("qp.max_iterations", "0".into(), "an integer >= 1");
+        }
+        if self.qp.formulation == QpFormulation::Stagewise && self.qp.backend == QpBackend::Dense {
+            return bad(
+                "qp.backend",
+                "\"dense\" with qp.formulation = \"stagewise\"".into(),
+                "\"clarabel\" or \"auto\" (the dense backend solves the condensed QP only)",
+            );
         }
         Ok(())
     }

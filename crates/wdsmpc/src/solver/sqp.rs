@@ -1,49 +1,107 @@
 //! Sequential quadratic programming for the OCP.
 //!
 //! The constraints are linear, so each QP subproblem has the true feasible set; only the pump
-//! power is nonlinear. Each iteration: linearise (gradient, convexified Hessian) → build the QP
-//! (in the step or in `w`, as the backend prefers) → solve it → line search on the ℓ1 merit `f + μ Σ (A w − b)₊` → update → test the
-//! scaled KKT residual at the new point with the QP's multipliers. From several starting
-//! points, the best converged result is kept.
+//! power is nonlinear. Each iteration: linearise (gradient, convexified Hessian) → build and
+//! solve the QP ([`SqpProblem::qp_step`]) → line search on the ℓ1 merit `f + μ Σ viol` → update
+//! → test the scaled KKT residual at the new point with the QP's multipliers. From several
+//! starting points, the best converged result is kept.
+//!
+//! The iteration is written once against [`SqpProblem`]; the condensed OCP
+//! ([`CondensedSqp`], in the blocked inputs) and the stage-wise one
+//! ([`crate::stagewise::StagewiseSqp`], in the actuator flows) implement it.
 
 use std::time::Instant;
 
 use super::info::{SqpInfo, StartReport};
+use super::qp::QpOutcome;
 use super::result::{SqpResult, SqpStatus};
 use super::settings::{SqpSettings, StartPoint};
 use super::workspace::SqpWorkspace;
 use crate::linalg;
-use crate::ocp::{OcpInstance, OcpStructure};
+use crate::ocp::{KktResiduals, ObjectiveParts, OcpInstance, OcpStructure};
 use crate::solver::qp::QpStatus;
+
+/// What the SQP iteration needs of a problem `min f(x) s.t. linear constraints`, with one
+/// multiplier per constraint row.
+pub trait SqpProblem {
+    fn n_rows(&self) -> usize;
+    fn objective_parts(&self, x: &[f64]) -> ObjectiveParts;
+    fn objective(&self, x: &[f64]) -> f64 {
+        self.objective_parts(x).total()
+    }
+    fn gradient(&self, x: &[f64]) -> Vec<f64>;
+    /// The largest constraint violation.
+    fn violation(&self, x: &[f64]) -> f64;
+    /// The ℓ1 constraint violation of the merit function.
+    fn violation_l1(&self, x: &[f64]) -> f64;
+    fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals;
+    /// Builds the QP at `x` (gradient `g`) and solves it; the outcome's `x` is the step `d`
+    /// and its `y` the QP's multipliers (one per row).
+    fn qp_step(&mut self, x: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome;
+}
+
+/// The condensed OCP ([`OcpStructure`], decision vector `w`) with its QP backend.
+pub struct CondensedSqp<'a> {
+    pub s: &'a OcpStructure,
+    pub inst: &'a OcpInstance,
+    pub ws: &'a mut SqpWorkspace,
+}
+
+impl SqpProblem for CondensedSqp<'_> {
+    fn n_rows(&self) -> usize {
+        self.s.constraints.n_rows()
+    }
+    fn objective_parts(&self, x: &[f64]) -> ObjectiveParts {
+        self.inst.objective_parts(self.s, x)
+    }
+    fn gradient(&self, x: &[f64]) -> Vec<f64> {
+        self.inst.gradient(self.s, x)
+    }
+    fn violation(&self, x: &[f64]) -> f64 {
+        self.inst.violation(self.s, x)
+    }
+    fn violation_l1(&self, x: &[f64]) -> f64 {
+        self.inst.violation_l1(self.s, x)
+    }
+    fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals {
+        self.inst.kkt_residuals(self.s, x, y)
+    }
+    fn qp_step(&mut self, w: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome {
+        let (s, inst) = (self.s, self.inst);
+        let h_diag = inst.convexified_hessian(
+            s,
+            w,
+            settings.hessian_regularization,
+            !self.ws.lifted,
+            &mut self.ws.h_dense,
+        );
+        let (q, b) = qp_data(s, inst, w, g, &h_diag, self.ws);
+        let mut qp = self.ws.qp.solve(&self.ws.h_dense, &h_diag, &q, &b);
+        if !self.ws.step_form {
+            qp.x.iter_mut().zip(w).for_each(|(x, w)| *x -= w);
+        }
+        qp
+    }
+}
 
 /// Runs the SQP from one starting point `w0`.
 pub fn solve_from(
-    s: &OcpStructure,
-    inst: &OcpInstance,
+    p: &mut impl SqpProblem,
     w0: &[f64],
     start: StartPoint,
     settings: &SqpSettings,
-    ws: &mut SqpWorkspace,
 ) -> SqpResult {
     let mut w = w0.to_vec();
-    let mut y = vec![0.0; s.constraints.n_rows()];
+    let mut y = vec![0.0; p.n_rows()];
     let mut mu: f64 = 1.0;
     let mut info = SqpInfo::default();
     let mut status = SqpStatus::MaxIterations;
-    let mut kkt = inst.kkt_residuals(s, &w, &y);
+    let mut kkt = p.kkt_residuals(&w, &y);
     for _ in 0..settings.max_iterations {
         info.iterations += 1;
-        // Linearise.
-        let g = inst.gradient(s, &w);
-        let h_diag = inst.convexified_hessian(
-            s,
-            &w,
-            settings.hessian_regularization,
-            !ws.lifted,
-            &mut ws.h_dense,
-        );
-        let (q, b) = qp_data(s, inst, &w, &g, &h_diag, ws);
-        let qp = ws.qp.solve(&ws.h_dense, &h_diag, &q, &b);
+        // Linearise, build and solve the QP.
+        let g = p.gradient(&w);
+        let qp = p.qp_step(&w, &g, settings);
         info.qp_iterations += qp.iterations as usize;
         info.qp_rescues += usize::from(qp.rescued);
         match &qp.status {
@@ -59,20 +117,17 @@ pub fn solve_from(
                 break;
             }
         }
-        let d: Vec<f64> = match ws.step_form {
-            true => qp.x,
-            false => qp.x.iter().zip(&w).map(|(x, w)| x - w).collect(),
-        };
+        let d = qp.x;
         // Line search on the ℓ1 merit function.
         mu = mu.max(1.1 * linalg::norm_inf(&qp.y));
-        let viol = inst.violation_l1(s, &w);
-        let phi0 = inst.objective(s, &w) + mu * viol;
+        let viol = p.violation_l1(&w);
+        let phi0 = p.objective(&w) + mu * viol;
         let slope = linalg::dot(&g, &d) - mu * viol;
         let mut alpha = 1.0;
         let mut accepted = None;
         for _ in 0..=settings.max_backtracks {
             let trial: Vec<f64> = w.iter().zip(&d).map(|(w, d)| w + alpha * d).collect();
-            let phi = inst.objective(s, &trial) + mu * inst.violation_l1(s, &trial);
+            let phi = p.objective(&trial) + mu * p.violation_l1(&trial);
             if phi.is_finite() && phi <= phi0 + settings.armijo * alpha * slope.min(0.0) {
                 accepted = Some(trial);
                 break;
@@ -93,7 +148,7 @@ pub fn solve_from(
             *yi += alpha * (qi - *yi);
         }
         // Test convergence at the new point.
-        kkt = inst.kkt_residuals(s, &w, &y);
+        kkt = p.kkt_residuals(&w, &y);
         if kkt.max() <= settings.kkt_tolerance {
             status = SqpStatus::Converged;
             break;
@@ -103,8 +158,8 @@ pub fn solve_from(
         status = SqpStatus::QpFailed;
         info.message = Some("non-finite iterate".into());
     }
-    let parts = inst.objective_parts(s, &w);
-    let violation = inst.violation(s, &w);
+    let parts = p.objective_parts(&w);
+    let violation = p.violation(&w);
     info.starts.push(StartReport {
         start,
         status,
@@ -156,18 +211,16 @@ fn qp_data(
 /// Runs the SQP from every starting point and keeps the best: converged results first, then the
 /// lowest objective. The returned info sums the counters of all starts.
 pub fn solve(
-    s: &OcpStructure,
-    inst: &OcpInstance,
+    p: &mut impl SqpProblem,
     starts: &[(StartPoint, Vec<f64>)],
     settings: &SqpSettings,
-    ws: &mut SqpWorkspace,
 ) -> SqpResult {
     assert!(!starts.is_empty(), "at least one start");
     let clock = Instant::now();
     let mut best: Option<SqpResult> = None;
     let mut total = SqpInfo::default();
     for (start, w0) in starts {
-        let r = solve_from(s, inst, w0, *start, settings, ws);
+        let r = solve_from(p, w0, *start, settings);
         total.iterations += r.info.iterations;
         total.qp_iterations += r.info.qp_iterations;
         total.qp_rescues += r.info.qp_rescues;

@@ -1,0 +1,727 @@
+//! The OCP in stage-wise form, for large networks and long horizons.
+//!
+//! The condensed OCP ([`crate::ocp`]) writes every input and level as a dense affine map of the
+//! blocked null-space coordinates `z`; its matrices grow as `(Np · n_v)²` and fill the QP's KKT
+//! system. Here nothing is condensed. The variables are
+//!
+//! ```text
+//! x = [ b_0 … b_{nb−1} | y_0 … y_{Np−1} | ξ_lo | ξ_hi ]
+//! ```
+//!
+//! with `b_i = N z_i` the blocked quantity of block `i` written in actuator flows (one entry per
+//! actuator), `y_j` the levels after step `j` and the band slacks. The inputs are sparse affine
+//! maps of `b` through the blocking matrix: `u_j = o_j + Σ_i S[j][i] b_i`, with
+//! `o_j = P d_j (+ N v_{−1} for the delta strategies)`. Every row of the QP is sparse:
+//!
+//! ```text
+//! E_r b_i = 0                                   junction balance (independent rows r of E)
+//! y_j − y_{j−1} − F Σ_i S[j][i] b_i = F o_j + G d_j    tank dynamics (y_{−1} = h(k))
+//! lo − o_j ≤ Σ_i S[j][i] b_i ≤ hi − o_j         actuator bounds (actuators with a free part)
+//! level bounds, soft band and ξ ≥ 0 on y and ξ
+//! ```
+//!
+//! The feasible set and the objective are those of the condensed OCP (`b_i` ranges over the null
+//! space of `E` exactly as `N z_i` does), so both have the same solutions. The Hessian is
+//! separable per actuator: on the `b` entries of actuator `a` it is the `nb × nb` matrix
+//! `M_a = 2 w_Δ DᵀD + Σ_j c_j S_jᵀ S_j` (`D = ΔS`, `c_j` the pump curvature, for pumps only),
+//! and diagonal on `y` and `ξ`. The pumps' negative curvature is kept as far as each `M_a` stays
+//! positive definite (scaled by 1, ½, ¼, ⅛, else dropped; at a flow bound dropped at once), so
+//! the QP is convex. Clarabel solves it with one symbolic factorisation for the structure.
+
+use crate::blocking::BlockingMap;
+use crate::linalg::{self, Mat};
+use crate::model::{JunctionBalance, TankDynamics};
+use crate::mpc::{SlackPenalty, Weights};
+use crate::network::Network;
+use crate::ocp::{KktResiduals, ObjectiveParts, OcpData, OcpPump};
+use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome};
+use crate::solver::settings::{QpSettings, SqpSettings};
+use crate::solver::sqp::SqpProblem;
+
+/// What a constraint row of the stage-wise OCP says (its right-hand side depends on it).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Row {
+    Balance,
+    Dynamics { step: usize, tank: usize },
+    InputUpper { step: usize, input: usize },
+    InputLower { step: usize, input: usize },
+    LevelUpper { tank: usize },
+    LevelLower { tank: usize },
+    BandUpper { tank: usize },
+    BandLower { tank: usize },
+    SlackNonNegative,
+}
+
+/// The structure of the stage-wise OCP: sizes, sparse rows and the Hessian pattern.
+#[derive(Clone, Debug)]
+pub struct StagewiseStructure {
+    pub horizon: usize,
+    pub n_tanks: usize,
+    pub n_inputs: usize,
+    pub n_blocks: usize,
+    /// All variables: `nb · nu + 3 · Np · nt`.
+    pub n_x: usize,
+    pub map: BlockingMap,
+    pub balance: JunctionBalance,
+    pub dynamics: TankDynamics,
+    pub pumps: Vec<OcpPump>,
+    pub weights: Weights,
+    pub slack: SlackPenalty,
+    pub sample_time_h: f64,
+    pub input_lo: Vec<f64>,
+    pub input_hi: Vec<f64>,
+    level_min: Vec<f64>,
+    level_max: Vec<f64>,
+    safety_min: Vec<f64>,
+    safety_max: Vec<f64>,
+    level_ref: Vec<f64>,
+    /// Per step `j`, the nonzeros `(i, S[j][i])` of the blocking matrix.
+    s_terms: Vec<Vec<(usize, f64)>>,
+    /// Per step `j`, the nonzeros `(i, D[j][i])` of `D = ΔS` (the map of `Δu`).
+    d_terms: Vec<Vec<(usize, f64)>>,
+    /// `2 w_Δ DᵀD` (nb × nb), the smoothness part of every `M_a`.
+    smoothness_block: Mat,
+    /// The constraint rows: `n_equalities` equalities first, then `A x ≤ b`.
+    pub constraints: Constraints,
+    pub n_equalities: usize,
+    rows: Vec<Row>,
+    /// Upper-triangle CSC pattern of the Hessian.
+    p_colptr: Vec<usize>,
+    p_rowval: Vec<usize>,
+    /// For each pump (in `pumps` order) the rows `i ≤ k` of `M_a` in the pattern of column `k`.
+    pump_pattern: Vec<Vec<usize>>,
+    /// For each actuator that is not a pump, the same.
+    other_pattern: Vec<Vec<usize>>,
+    /// Actuator → index in `pumps`.
+    pump_of_input: Vec<Option<usize>>,
+}
+
+/// Offsets and right-hand side of one horizon.
+#[derive(Clone, Debug)]
+pub struct StagewiseInstance {
+    pub data: OcpData,
+    /// `o_j` (Np · nu, step-major).
+    offset: Vec<f64>,
+    /// `o_j − o_{j−1}` with `o_{−1} = u(k−1)`.
+    offset_delta: Vec<f64>,
+    /// Right-hand side of every row.
+    pub b: Vec<f64>,
+    /// `w_e ψ_j Ts` per step.
+    econ_weight: Vec<f64>,
+}
+
+impl StagewiseStructure {
+    pub fn new(
+        network: &Network,
+        sample_time_h: f64,
+        weights: &Weights,
+        slack: &SlackPenalty,
+        map: BlockingMap,
+    ) -> Self {
+        let balance = JunctionBalance::new(network);
+        let dynamics = TankDynamics::new(network, sample_time_h);
+        let (np, nt, nu) = (map.horizon, network.n_tanks(), network.n_inputs());
+        let nb = map.n_blocks();
+        let nonzeros = |m: &Mat, j: usize| -> Vec<(usize, f64)> {
+            m.row(j)
+                .iter()
+                .enumerate()
+                .filter(|(_, v)| **v != 0.0)
+                .map(|(i, v)| (i, *v))
+                .collect()
+        };
+        let s_terms: Vec<Vec<(usize, f64)>> = (0..np).map(|j| nonzeros(&map.s, j)).collect();
+        let mut delta = map.s.clone();
+        for j in (1..np).rev() {
+            for i in 0..nb {
+                delta[(j, i)] -= map.s[(j - 1, i)];
+            }
+        }
+        let d_terms: Vec<Vec<(usize, f64)>> = (0..np).map(|j| nonzeros(&delta, j)).collect();
+        let mut smoothness_block = delta.gram();
+        for i in 0..nb {
+            smoothness_block
+                .row_mut(i)
+                .iter_mut()
+                .for_each(|v| *v *= 2.0 * weights.smoothness);
+        }
+        let pumps: Vec<OcpPump> = network
+            .actuators
+            .iter()
+            .enumerate()
+            .filter_map(|(i, a)| {
+                a.pump_curve().map(|c| OcpPump {
+                    input: i,
+                    curve: c.clone(),
+                    lo: a.flow_min_m3h,
+                    hi: a.flow_max_m3h,
+                })
+            })
+            .collect();
+        let mut pump_of_input = vec![None; nu];
+        for (k, p) in pumps.iter().enumerate() {
+            pump_of_input[p.input] = Some(k);
+        }
+        let tanks = &network.tanks;
+        let mut s = StagewiseStructure {
+            horizon: np,
+            n_tanks: nt,
+            n_inputs: nu,
+            n_blocks: nb,
+            n_x: nb * nu + 3 * np * nt,
+            map,
+            balance,
+            dynamics,
+            pumps,
+            weights: weights.clone(),
+            slack: slack.clone(),
+            sample_time_h,
+            input_lo: network.input_lower(),
+            input_hi: network.input_upper(),
+            level_min: tanks.iter().map(|t| t.level_min_m).collect(),
+            level_max: tanks.iter().map(|t| t.level_max_m).collect(),
+            safety_min: tanks.iter().map(|t| t.safety_min_m).collect(),
+            safety_max: tanks.iter().map(|t| t.safety_max_m).collect(),
+            level_ref: tanks.iter().map(|t| t.level_ref_m).collect(),
+            s_terms,
+            d_terms,
+            smoothness_block,
+            constraints: Constraints::from_rows(0, &[]),
+            n_equalities: 0,
+            rows: Vec::new(),
+            p_colptr: Vec::new(),
+            p_rowval: Vec::new(),
+            pump_pattern: Vec::new(),
+            other_pattern: Vec::new(),
+            pump_of_input,
+        };
+        s.build_constraints();
+        s.build_hessian_pattern();
+        s
+    }
+
+    fn b_col(&self, block: usize, input: usize) -> usize {
+        block * self.n_inputs + input
+    }
+
+    fn n_b(&self) -> usize {
+        self.n_blocks * self.n_inputs
+    }
+
+    fn y_col(&self, step: usize, tank: usize) -> usize {
+        self.n_b() + step * self.n_tanks + tank
+    }
+
+    /// Column of the lower (`side = 0`) or upper (`side = 1`) band slack.
+    fn slack_col(&self, side: usize, step: usize, tank: usize) -> usize {
+        self.n_b() + (1 + side) * self.horizon * self.n_tanks + step * self.n_tanks + tank
+    }
+
+    /// Whether actuator `a` has a free part (a nonzero row of `N`); the balance fixes the others.
+    fn is_free(&self, a: usize) -> bool {
+        self.balance.n.row(a).iter().any(|v| v.abs() > 1e-12)
+    }
+
+    fn build_constraints(&mut self) {
+        let (np, nt, nu, nb) = (self.horizon, self.n_tanks, self.n_inputs, self.n_blocks);
+        let mut rows: Vec<Vec<(usize, f64)>> = Vec::new();
+        let mut kinds = Vec::new();
+        let e = &self.balance.e;
+        for i in 0..nb {
+            for r in linalg::independent_rows(e) {
+                rows.push(
+                    (0..nu)
+                        .filter(|&a| e[(r, a)] != 0.0)
+                        .map(|a| (self.b_col(i, a), e[(r, a)]))
+                        .collect(),
+                );
+                kinds.push(Row::Balance);
+            }
+        }
+        let free: Vec<bool> = (0..nu).map(|a| self.is_free(a)).collect();
+        let f = &self.dynamics.f_u;
+        for j in 0..np {
+            for t in 0..nt {
+                let mut row = vec![(self.y_col(j, t), 1.0)];
+                if j > 0 {
+                    row.push((self.y_col(j - 1, t), -1.0));
+                }
+                for a in (0..nu).filter(|&a| free[a] && f[(t, a)] != 0.0) {
+                    for &(i, sji) in &self.s_terms[j] {
+                        row.push((self.b_col(i, a), -f[(t, a)] * sji));
+                    }
+                }
+                rows.push(row);
+                kinds.push(Row::Dynamics { step: j, tank: t });
+            }
+        }
+        self.n_equalities = rows.len();
+        for j in 0..np {
+            for a in (0..nu).filter(|&a| free[a]) {
+                let row: Vec<(usize, f64)> = self.s_terms[j]
+                    .iter()
+                    .map(|&(i, sji)| (self.b_col(i, a), sji))
+                    .collect();
+                rows.push(row.iter().map(|&(c, v)| (c, -v)).collect());
+                kinds.push(Row::InputLower { step: j, input: a });
+                rows.push(row);
+                kinds.push(Row::InputUpper { step: j, input: a });
+            }
+        }
+        for j in 0..np {
+            for t in 0..nt {
+                let y = self.y_col(j, t);
+                rows.push(vec![(y, 1.0)]);
+                kinds.push(Row::LevelUpper { tank: t });
+                rows.push(vec![(y, -1.0)]);
+                kinds.push(Row::LevelLower { tank: t });
+                rows.push(vec![(y, -1.0), (self.slack_col(0, j, t), -1.0)]);
+                kinds.push(Row::BandLower { tank: t });
+                rows.push(vec![(y, 1.0), (self.slack_col(1, j, t), -1.0)]);
+                kinds.push(Row::BandUpper { tank: t });
+            }
+        }
+        for c in self.slack_col(0, 0, 0)..self.n_x {
+            rows.push(vec![(c, -1.0)]);
+            kinds.push(Row::SlackNonNegative);
+        }
+        self.constraints = Constraints::from_rows(self.n_x, &rows);
+        self.rows = kinds;
+    }
+
+    /// The pattern of `M_a` column by column (rows `i ≤ k`): the smoothness block, the diagonal,
+    /// and for pumps every pair of blocks that share a step.
+    fn block_pattern(&self, pump: bool) -> Vec<Vec<usize>> {
+        let nb = self.n_blocks;
+        let mut mark = vec![vec![false; nb]; nb];
+        for (k, col) in mark.iter_mut().enumerate() {
+            col[k] = true;
+            for (i, m) in col.iter_mut().enumerate().take(k) {
+                *m |= self.smoothness_block[(i, k)] != 0.0;
+            }
+        }
+        if pump {
+            for terms in &self.s_terms {
+                for &(k, _) in terms {
+                    for &(i, _) in terms.iter().filter(|(i, _)| *i <= k) {
+                        mark[k][i] = true;
+                    }
+                }
+            }
+        }
+        mark.iter()
+            .map(|col| (0..nb).filter(|&i| col[i]).collect())
+            .collect()
+    }
+
+    fn build_hessian_pattern(&mut self) {
+        self.pump_pattern = self.block_pattern(true);
+        self.other_pattern = self.block_pattern(false);
+        let (nu, nb) = (self.n_inputs, self.n_blocks);
+        let mut colptr = vec![0];
+        let mut rowval = Vec::new();
+        for k in 0..nb {
+            for a in 0..nu {
+                let pattern = match self.pump_of_input[a] {
+                    Some(_) => &self.pump_pattern[k],
+                    None => &self.other_pattern[k],
+                };
+                rowval.extend(pattern.iter().map(|&i| self.b_col(i, a)));
+                colptr.push(rowval.len());
+            }
+        }
+        for c in self.n_b()..self.n_x {
+            rowval.push(c);
+            colptr.push(rowval.len());
+        }
+        self.p_colptr = colptr;
+        self.p_rowval = rowval;
+    }
+
+    /// Offsets and right-hand side for one horizon.
+    pub fn instance(&self, data: OcpData) -> StagewiseInstance {
+        let (np, nt, nu) = (self.horizon, self.n_tanks, self.n_inputs);
+        let carried = if self.map.cumulative {
+            self.balance.n.mul_vec(&data.v_prev)
+        } else {
+            vec![0.0; nu]
+        };
+        let mut offset = Vec::with_capacity(np * nu);
+        let mut free_change = Vec::with_capacity(np * nt);
+        for d in &data.demands {
+            let mut o = self.balance.p.mul_vec(d);
+            linalg::axpy(1.0, &carried, &mut o);
+            free_change.extend(self.dynamics.step(&vec![0.0; nt], &o, d));
+            offset.extend(o);
+        }
+        let mut offset_delta = offset.clone();
+        for j in 0..np {
+            for a in 0..nu {
+                offset_delta[j * nu + a] -= if j == 0 {
+                    data.u_prev[a]
+                } else {
+                    offset[(j - 1) * nu + a]
+                };
+            }
+        }
+        let b = self
+            .rows
+            .iter()
+            .map(|row| match *row {
+                Row::Balance | Row::SlackNonNegative => 0.0,
+                Row::Dynamics { step, tank } => {
+                    free_change[step * nt + tank] + if step == 0 { data.level0[tank] } else { 0.0 }
+                }
+                Row::InputUpper { step, input } => self.input_hi[input] - offset[step * nu + input],
+                Row::InputLower { step, input } => offset[step * nu + input] - self.input_lo[input],
+                Row::LevelUpper { tank } => self.level_max[tank],
+                Row::LevelLower { tank } => -self.level_min[tank],
+                Row::BandUpper { tank } => self.safety_max[tank],
+                Row::BandLower { tank } => -self.safety_min[tank],
+            })
+            .collect();
+        let econ_weight = data
+            .tariff
+            .iter()
+            .map(|psi| self.weights.economic * psi * self.sample_time_h)
+            .collect();
+        StagewiseInstance {
+            data,
+            offset,
+            offset_delta,
+            b,
+            econ_weight,
+        }
+    }
+
+    /// A fresh QP backend for this structure.
+    pub fn qp_solver(&self, settings: &QpSettings) -> StagewiseWorkspace {
+        StagewiseWorkspace {
+            qp: ClarabelQp::sparse(
+                self.p_colptr.clone(),
+                self.p_rowval.clone(),
+                self.constraints.clone(),
+                self.n_equalities,
+                settings.clone(),
+            ),
+            p_values: vec![0.0; self.p_rowval.len()],
+            block: Mat::zeros(self.n_blocks, self.n_blocks),
+        }
+    }
+}
+
+/// The stage-wise QP backend and the buffers reused at every SQP iteration.
+pub struct StagewiseWorkspace {
+    qp: ClarabelQp,
+    p_values: Vec<f64>,
+    /// One `M_a` at a time.
+    block: Mat,
+}
+
+impl StagewiseInstance {
+    /// The inputs over the horizon (Np · nu, step-major) of the variables `x`.
+    pub fn inputs(&self, s: &StagewiseStructure, x: &[f64]) -> Vec<f64> {
+        self.mapped(s, x, &s.s_terms, &self.offset)
+    }
+
+    /// The input increments `u_j − u_{j−1}` (Np · nu).
+    fn increments(&self, s: &StagewiseStructure, x: &[f64]) -> Vec<f64> {
+        self.mapped(s, x, &s.d_terms, &self.offset_delta)
+    }
+
+    fn mapped(
+        &self,
+        s: &StagewiseStructure,
+        x: &[f64],
+        terms: &[Vec<(usize, f64)>],
+        offset: &[f64],
+    ) -> Vec<f64> {
+        let nu = s.n_inputs;
+        let mut out = offset.to_vec();
+        for (j, terms) in terms.iter().enumerate() {
+            let uj = &mut out[j * nu..(j + 1) * nu];
+            for &(i, c) in terms {
+                linalg::axpy(c, &x[i * nu..(i + 1) * nu], uj);
+            }
+        }
+        out
+    }
+
+    /// The levels after each step (Np · nt) simulated from the inputs of `x`.
+    pub fn simulated_levels(&self, s: &StagewiseStructure, x: &[f64]) -> Vec<f64> {
+        let u = self.inputs(s, x);
+        let mut level = self.data.level0.clone();
+        let mut out = Vec::with_capacity(s.horizon * s.n_tanks);
+        for (j, d) in self.data.demands.iter().enumerate() {
+            level = s
+                .dynamics
+                .step(&level, &u[j * s.n_inputs..(j + 1) * s.n_inputs], d);
+            out.extend_from_slice(&level);
+        }
+        out
+    }
+
+    /// The variables for reduced inputs `z` (n_blocks · n_v, as in [`crate::blocking`]): `b_i =
+    /// N z_i`, the simulated levels and each slack at its optimal value.
+    pub fn point_of(&self, s: &StagewiseStructure, z: &[f64]) -> Vec<f64> {
+        let (nu, nv) = (s.n_inputs, s.balance.n_free());
+        let mut x = vec![0.0; s.n_x];
+        for i in 0..s.n_blocks {
+            let bi = s.balance.n.mul_vec(&z[i * nv..(i + 1) * nv]);
+            x[i * nu..(i + 1) * nu].copy_from_slice(&bi);
+        }
+        let levels = self.simulated_levels(s, &x);
+        for j in 0..s.horizon {
+            for t in 0..s.n_tanks {
+                let h = levels[j * s.n_tanks + t];
+                x[s.y_col(j, t)] = h;
+                x[s.slack_col(0, j, t)] = (s.safety_min[t] - h).max(0.0);
+                x[s.slack_col(1, j, t)] = (h - s.safety_max[t]).max(0.0);
+            }
+        }
+        x
+    }
+
+    /// The reduced inputs `z_i = Nᵀ b_i` of `x` (exact when `b_i` is in the null space of `E`).
+    pub fn reduced_inputs(&self, s: &StagewiseStructure, x: &[f64]) -> Vec<f64> {
+        let nu = s.n_inputs;
+        (0..s.n_blocks)
+            .flat_map(|i| s.balance.free_coordinates(&x[i * nu..(i + 1) * nu]))
+            .collect()
+    }
+
+    pub fn objective_parts(&self, s: &StagewiseStructure, x: &[f64]) -> ObjectiveParts {
+        let u = self.inputs(s, x);
+        let mut parts = ObjectiveParts::default();
+        for j in 0..s.horizon {
+            for p in &s.pumps {
+                let q = u[j * s.n_inputs + p.input];
+                parts.economic +=
+                    self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).value;
+            }
+            for t in 0..s.n_tanks {
+                let e = x[s.y_col(j, t)] - s.level_ref[t];
+                parts.safety += s.weights.safety * e * e;
+            }
+        }
+        let du = self.increments(s, x);
+        parts.smoothness = s.weights.smoothness * linalg::dot(&du, &du);
+        for &xi in &x[s.slack_col(0, 0, 0)..] {
+            parts.slack += s.slack.linear * xi + s.slack.quadratic * xi * xi;
+        }
+        parts
+    }
+
+    pub fn gradient(&self, s: &StagewiseStructure, x: &[f64]) -> Vec<f64> {
+        let nu = s.n_inputs;
+        let u = self.inputs(s, x);
+        let mut du = self.increments(s, x);
+        du.iter_mut().for_each(|v| *v *= 2.0 * s.weights.smoothness);
+        // ∂f/∂u_j (economic part), then both pulled back onto b through S and D.
+        let mut gu = vec![0.0; s.horizon * nu];
+        for j in 0..s.horizon {
+            for p in &s.pumps {
+                let q = u[j * nu + p.input];
+                gu[j * nu + p.input] =
+                    self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).d1;
+            }
+        }
+        let mut g = vec![0.0; s.n_x];
+        for j in 0..s.horizon {
+            for &(i, c) in &s.s_terms[j] {
+                linalg::axpy(c, &gu[j * nu..(j + 1) * nu], &mut g[i * nu..(i + 1) * nu]);
+            }
+            for &(i, c) in &s.d_terms[j] {
+                linalg::axpy(c, &du[j * nu..(j + 1) * nu], &mut g[i * nu..(i + 1) * nu]);
+            }
+            for t in 0..s.n_tanks {
+                let c = s.y_col(j, t);
+                g[c] = 2.0 * s.weights.safety * (x[c] - s.level_ref[t]);
+            }
+        }
+        for c in s.slack_col(0, 0, 0)..s.n_x {
+            g[c] = s.slack.linear + 2.0 * s.slack.quadratic * x[c];
+        }
+        g
+    }
+
+    /// The QP Hessian's upper triangle at `x` on the structure's pattern (see the module doc
+    /// for the convexification), written into `ws.p_values`.
+    fn fill_hessian(
+        &self,
+        s: &StagewiseStructure,
+        x: &[f64],
+        regularization: f64,
+        ws: &mut StagewiseWorkspace,
+    ) {
+        let (nu, nb) = (s.n_inputs, s.n_blocks);
+        let u = self.inputs(s, x);
+        // Column k of actuator a starts at p_colptr[k·nu + a].
+        let write = |values: &mut [f64], m: &Mat, a: usize, pattern: &[Vec<usize>]| {
+            for (k, rows) in pattern.iter().enumerate() {
+                let start = s.p_colptr[k * nu + a];
+                for (slot, &i) in rows.iter().enumerate() {
+                    values[start + slot] = m[(i, k)];
+                }
+            }
+        };
+        let mut base = s.smoothness_block.clone();
+        for i in 0..nb {
+            base[(i, i)] += regularization;
+        }
+        for a in (0..nu).filter(|&a| s.pump_of_input[a].is_none()) {
+            write(&mut ws.p_values, &base, a, &s.other_pattern);
+        }
+        let mut negative = Mat::zeros(nb, nb);
+        for p in &s.pumps {
+            ws.block.clone_from(&base);
+            for i in 0..nb {
+                negative.row_mut(i).fill(0.0);
+            }
+            let mut any_negative = false;
+            for j in 0..s.horizon {
+                let q = u[j * nu + p.input];
+                let c = self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).d2;
+                let at_bound = (q - p.lo).abs().min((p.hi - q).abs()) <= 1e-6 * (p.hi - p.lo);
+                let target = if c > 0.0 {
+                    &mut ws.block
+                } else if c < 0.0 && !at_bound {
+                    any_negative = true;
+                    &mut negative
+                } else {
+                    continue;
+                };
+                for &(i, si) in &s.s_terms[j] {
+                    for &(k, sk) in &s.s_terms[j] {
+                        target[(i, k)] += c * si * sk;
+                    }
+                }
+            }
+            if any_negative {
+                let mut theta = 1.0;
+                let mut trial = ws.block.clone();
+                for _ in 0..4 {
+                    for i in 0..nb {
+                        for k in 0..nb {
+                            trial[(i, k)] = ws.block[(i, k)] + theta * negative[(i, k)];
+                        }
+                        trial[(i, i)] -= 1e-9 * (1.0 + ws.block[(i, i)].abs());
+                    }
+                    if linalg::is_positive_definite(&trial) {
+                        for i in 0..nb {
+                            trial[(i, i)] += 1e-9 * (1.0 + ws.block[(i, i)].abs());
+                        }
+                        std::mem::swap(&mut ws.block, &mut trial);
+                        break;
+                    }
+                    theta *= 0.5;
+                }
+            }
+            write(&mut ws.p_values, &ws.block, p.input, &s.pump_pattern);
+        }
+        let first_y = s.p_colptr[nb * nu];
+        for (k, c) in (s.n_b()..s.n_x).enumerate() {
+            ws.p_values[first_y + k] = if c < s.slack_col(0, 0, 0) {
+                2.0 * s.weights.safety
+            } else {
+                2.0 * s.slack.quadratic
+            };
+        }
+    }
+
+    /// `A x − b`, row by row.
+    fn residuals(&self, s: &StagewiseStructure, x: &[f64]) -> Vec<f64> {
+        let mut r = s.constraints.mul(x);
+        r.iter_mut().zip(&self.b).for_each(|(r, b)| *r -= b);
+        r
+    }
+
+    pub fn violation(&self, s: &StagewiseStructure, x: &[f64]) -> f64 {
+        let r = self.residuals(s, x);
+        let eq = linalg::norm_inf(&r[..s.n_equalities]);
+        r[s.n_equalities..].iter().fold(eq, |m, v| m.max(*v))
+    }
+
+    pub fn violation_l1(&self, s: &StagewiseStructure, x: &[f64]) -> f64 {
+        let r = self.residuals(s, x);
+        let eq: f64 = r[..s.n_equalities].iter().map(|v| v.abs()).sum();
+        eq + r[s.n_equalities..].iter().map(|v| v.max(0.0)).sum::<f64>()
+    }
+
+    /// Scaled KKT residuals as in [`crate::ocp::KktResiduals`]; the equality rows count in the
+    /// stationarity and primal residuals (their multipliers are free).
+    pub fn kkt_residuals(&self, s: &StagewiseStructure, x: &[f64], y: &[f64]) -> KktResiduals {
+        let g = self.gradient(s, x);
+        let gscale = 1.0 + linalg::norm_inf(&g);
+        let aty = s.constraints.tmul(y);
+        let stat: Vec<f64> = g.iter().zip(&aty).map(|(a, b)| a + b).collect();
+        let r = self.residuals(s, x);
+        let mut primal = linalg::norm_inf(&r[..s.n_equalities]);
+        let (mut comp, mut dual): (f64, f64) = (0.0, 0.0);
+        for i in s.n_equalities..r.len() {
+            primal = primal.max(r[i]);
+            comp = comp.max((y[i] * r[i]).abs());
+            dual = dual.max(-y[i]);
+        }
+        KktResiduals {
+            stationarity: linalg::norm_inf(&stat) / gscale,
+            primal: primal.max(0.0) / (1.0 + linalg::norm_inf(&self.b)),
+            complementarity: comp / gscale,
+            dual: dual.max(0.0) / gscale,
+        }
+    }
+}
+
+/// The stage-wise OCP of one horizon with its QP backend, for [`crate::solver::sqp`].
+pub struct StagewiseSqp<'a> {
+    pub s: &'a StagewiseStructure,
+    pub inst: &'a StagewiseInstance,
+    pub ws: &'a mut StagewiseWorkspace,
+}
+
+impl SqpProblem for StagewiseSqp<'_> {
+    fn n_rows(&self) -> usize {
+        self.s.constraints.n_rows()
+    }
+    fn objective_parts(&self, x: &[f64]) -> ObjectiveParts {
+        self.inst.objective_parts(self.s, x)
+    }
+    fn gradient(&self, x: &[f64]) -> Vec<f64> {
+        self.inst.gradient(self.s, x)
+    }
+    fn violation(&self, x: &[f64]) -> f64 {
+        self.inst.violation(self.s, x)
+    }
+    fn violation_l1(&self, x: &[f64]) -> f64 {
+        self.inst.violation_l1(self.s, x)
+    }
+    fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals {
+        self.inst.kkt_residuals(self.s, x, y)
+    }
+    /// The QP in `x` itself, `min ½ xᵀBx + (g − B x_k)ᵀx s.t. the rows`, as Clarabel takes it
+    /// best; returns the step `x − x_k`.
+    fn qp_step(&mut self, x: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome {
+        let (s, inst) = (self.s, self.inst);
+        inst.fill_hessian(s, x, settings.hessian_regularization, self.ws);
+        let bx = upper_symmetric_mul(&s.p_colptr, &s.p_rowval, &self.ws.p_values, x);
+        let q: Vec<f64> = g.iter().zip(&bx).map(|(g, b)| g - b).collect();
+        let mut out = self.ws.qp.solve_sparse(&self.ws.p_values, &q, &inst.b);
+        out.x.iter_mut().zip(x).for_each(|(d, x)| *d -= x);
+        out
+    }
+}
+
+/// `P x` for a symmetric `P` given by its upper triangle in CSC form.
+fn upper_symmetric_mul(colptr: &[usize], rowval: &[usize], values: &[f64], x: &[f64]) -> Vec<f64> {
+    let mut out = vec![0.0; x.len()];
+    for c in 0..colptr.len() - 1 {
+        for k in colptr[c]..colptr[c + 1] {
+            let (r, v) = (rowval[k], values[k]);
+            out[r] += v * x[c];
+            if r != c {
+                out[c] += v * x[r];
+            }
+        }
+    }
+    out
+}
