@@ -150,7 +150,8 @@ impl Mpc {
             controller.block_lengths.as_deref(),
         )?;
         let (weights, slack) = (&controller.weights, &controller.slack_penalty);
-        let form = if controller.solver.qp.formulation == QpFormulation::Stagewise {
+        let n_z = map.n_blocks() * JunctionBalance::new(network).n_free();
+        let form = if QpFormulation::is_stagewise(&controller.solver.qp, n_z) {
             let structure = StagewiseStructure::new(network, sample_time_h, weights, slack, map);
             let workspace = structure.qp_solver(&controller.solver.qp);
             Formulation::Stagewise {
@@ -182,6 +183,14 @@ impl Mpc {
         match &self.form {
             Formulation::Condensed { structure, .. } => Some(structure),
             Formulation::Stagewise { .. } => None,
+        }
+    }
+
+    /// The stage-wise OCP, when that formulation was chosen.
+    pub fn stagewise(&self) -> Option<&StagewiseStructure> {
+        match &self.form {
+            Formulation::Stagewise { structure, .. } => Some(structure),
+            Formulation::Condensed { .. } => None,
         }
     }
 

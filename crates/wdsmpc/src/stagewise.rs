@@ -208,12 +208,13 @@ impl StagewiseStructure {
         self.n_blocks * self.n_inputs
     }
 
-    fn y_col(&self, step: usize, tank: usize) -> usize {
+    /// Column of the level of tank `tank` after step `step`.
+    pub fn y_col(&self, step: usize, tank: usize) -> usize {
         self.n_b() + step * self.n_tanks + tank
     }
 
     /// Column of the lower (`side = 0`) or upper (`side = 1`) band slack.
-    fn slack_col(&self, side: usize, step: usize, tank: usize) -> usize {
+    pub fn slack_col(&self, side: usize, step: usize, tank: usize) -> usize {
         self.n_b() + (1 + side) * self.horizon * self.n_tanks + step * self.n_tanks + tank
     }
 

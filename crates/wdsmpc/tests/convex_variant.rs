@@ -2,49 +2,20 @@
 //! power is a convex quadratic) the SQP's answer equals one direct QP solve to 1e-6. The direct
 //! QP is built here from scratch in a different formulation: every input and level is a variable,
 //! the dynamics and the junction balance are equality constraints, and there is no null-space
-//! parametrisation or condensing.
+//! parametrisation or condensing. Both the condensed (lifted QP) and the stage-wise formulation
+//! of the SQP are checked.
+
+mod common;
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
-use wdsmpc::config::DEFAULT_CONFIG_TOML;
+use common::{convex_problem, ETA, HEAD_B, HEAD_C};
 use wdsmpc::mpc::Mpc;
 use wdsmpc::network::NodeRef;
-use wdsmpc::solver::StartPoint;
+use wdsmpc::solver::QpFormulation;
 use wdsmpc::{Problem, Strategy};
-
-// H(q) = B q + C (positive on the range), η = ETA: P = γ/3.6e6 · (B q² + C q) / ETA.
-const HEAD_B: f64 = 0.05;
-const HEAD_C: f64 = 40.0;
-const ETA: f64 = 0.7;
-
-fn convex_problem() -> Problem {
-    let text = DEFAULT_CONFIG_TOML
-        .replace(
-            "head_coeffs_abc = [-0.00032, 0.0, 55.0]",
-            &format!("head_coeffs_abc = [0.0, {HEAD_B}, {HEAD_C}]"),
-        )
-        .replace(
-            "head_coeffs_abc = [-0.0002, 0.0, 48.0]",
-            &format!("head_coeffs_abc = [0.0, {HEAD_B}, {HEAD_C}]"),
-        )
-        .replace(
-            "efficiency_coeffs_abc = [-2e-05, 0.006, 0.3]",
-            &format!("efficiency_coeffs_abc = [0.0, 0.0, {ETA}]"),
-        )
-        .replace(
-            "efficiency_coeffs_abc = [-1.25e-05, 0.0045, 0.35]",
-            &format!("efficiency_coeffs_abc = [0.0, 0.0, {ETA}]"),
-        );
-    let mut p = Problem::from_toml(&text).unwrap();
-    p.controller.solver.starts = vec![StartPoint::Hold];
-    // Tight tolerances: with w_Δ = 0.001 some directions are flat, and the default KKT tolerance
-    // (1e-6 on gradients) would leave the inputs about 1e-3 m³/h from the exact optimum.
-    p.controller.solver.qp.tolerance = 1e-11;
-    p.controller.solver.kkt_tolerance = 1e-10;
-    p
-}
 
 /// Triplet builder for an upper-triangular P and a constraint matrix.
 #[derive(Default)]
@@ -229,34 +200,38 @@ fn sqp_equals_one_direct_qp_on_the_convex_variant() {
         (0usize, vec![2.8, 3.2], vec![40.0, 110.0, 90.0, 60.0]),
         (9, vec![1.3, 5.4], vec![0.0, 150.0, 200.0, 10.0]),
     ] {
-        let (direct_obj, direct_u) = direct_qp(&p, k, &h0, &u_prev);
-        let mut mpc =
-            Mpc::new(&p.network, sc.sample_time_h, &p.controller, Strategy::None).unwrap();
-        let data = mpc.data_at(sc, k, &h0, &u_prev).unwrap();
-        let step = mpc.step(data);
-        assert_eq!(step.outcome.label(), "converged");
-        let rel = (step.plan.objective - direct_obj).abs() / direct_obj.abs();
-        assert!(
-            rel < 1e-6,
-            "step {k}: SQP {} vs direct {direct_obj} (rel {rel:e})",
-            step.plan.objective
-        );
-        let mut max_diff: f64 = 0.0;
-        for (a, b) in step.plan.inputs.iter().zip(&direct_u) {
-            for (x, y) in a.iter().zip(b) {
-                max_diff = max_diff.max((x - y).abs());
+        for formulation in [QpFormulation::Lifted, QpFormulation::Stagewise] {
+            let (direct_obj, direct_u) = direct_qp(&p, k, &h0, &u_prev);
+            let mut controller = p.controller.clone();
+            controller.solver.qp.formulation = formulation;
+            let mut mpc =
+                Mpc::new(&p.network, sc.sample_time_h, &controller, Strategy::None).unwrap();
+            let data = mpc.data_at(sc, k, &h0, &u_prev).unwrap();
+            let step = mpc.step(data);
+            assert_eq!(step.outcome.label(), "converged");
+            let rel = (step.plan.objective - direct_obj).abs() / direct_obj.abs();
+            assert!(
+                rel < 1e-6,
+                "step {k} ({formulation:?}): SQP {} vs direct {direct_obj} (rel {rel:e})",
+                step.plan.objective
+            );
+            let mut max_diff: f64 = 0.0;
+            for (a, b) in step.plan.inputs.iter().zip(&direct_u) {
+                for (x, y) in a.iter().zip(b) {
+                    max_diff = max_diff.max((x - y).abs());
+                }
             }
+            // Inputs are in m³/h with ranges up to 320: 1e-6 relative to the largest bound.
+            assert!(
+                max_diff < 1e-6 * 320.0,
+                "step {k} ({formulation:?}): inputs differ by {max_diff:e}"
+            );
+            // A convex problem with an exact Hessian takes few iterations.
+            assert!(
+                step.result.info.iterations <= 3,
+                "iterations {}",
+                step.result.info.iterations
+            );
         }
-        // Inputs are in m³/h with ranges up to 320: 1e-6 relative to the largest bound.
-        assert!(
-            max_diff < 1e-6 * 320.0,
-            "step {k}: inputs differ by {max_diff:e}"
-        );
-        // A convex problem with an exact Hessian takes few iterations.
-        assert!(
-            step.result.info.iterations <= 3,
-            "iterations {}",
-            step.result.info.iterations
-        );
     }
 }

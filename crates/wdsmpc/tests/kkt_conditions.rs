@@ -1,10 +1,11 @@
 //! Returned solutions satisfy the KKT conditions, checked by code independent of the solver:
 //! the gradient by central finite differences of the objective, feasibility by re-simulating the
 //! returned input plan with the plant's RK4 step, complementarity and dual feasibility from the
-//! QP multipliers of `A w ≤ b`.
+//! QP multipliers of `A w ≤ b`; for the condensed (lifted QP) and the stage-wise formulation.
 
 use wdsmpc::model::{JunctionBalance, TankDynamics};
 use wdsmpc::mpc::Mpc;
+use wdsmpc::solver::QpFormulation;
 use wdsmpc::{Problem, Strategy};
 
 fn fd_gradient(f: impl Fn(&[f64]) -> f64, w: &[f64]) -> Vec<f64> {
@@ -35,20 +36,63 @@ fn returned_solutions_satisfy_kkt_checked_independently() {
         (6, [1.2, 2.0], [20.0, 80.0, 150.0, 0.0]),
         (12, [4.3, 5.2], [100.0, 200.0, 0.0, 0.0]),
     ];
-    for strategy in Strategy::ALL {
+    for (strategy, formulation) in Strategy::ALL
+        .into_iter()
+        .flat_map(|s| [(s, QpFormulation::Lifted), (s, QpFormulation::Stagewise)])
+    {
         for (k, h0, u_prev) in cases {
-            let tag = format!("{strategy} at step {k}");
-            let mut mpc = Mpc::new(net, sc.sample_time_h, &problem.controller, strategy).unwrap();
+            let tag = format!("{strategy} ({formulation:?}) at step {k}");
+            let mut controller = problem.controller.clone();
+            controller.solver.qp.formulation = formulation;
+            let mut mpc = Mpc::new(net, sc.sample_time_h, &controller, strategy).unwrap();
             let data = mpc.data_at(sc, k, &h0, &u_prev).unwrap();
             let step = mpc.step(data.clone());
             assert_eq!(step.outcome.label(), "converged", "{tag}");
-            let s = mpc.condensed().expect("condensed formulation");
-            let inst = s.instance(data.clone());
             let (w, y) = (&step.result.w, &step.result.y);
+            // The problem as solved: objective, rows (equalities first) and slacks.
+            let np = problem.controller.horizon;
+            let nt = net.tanks.len();
+            let (objective, a, b, n_eq, slacks): (Box<dyn Fn(&[f64]) -> f64>, _, _, _, Vec<_>) =
+                match (mpc.condensed(), mpc.stagewise()) {
+                    (Some(s), _) => {
+                        let inst = s.instance(data.clone());
+                        let slacks = (0..np * nt)
+                            .map(|r| {
+                                (
+                                    w[s.slack_index(0, r / nt, r % nt)],
+                                    w[s.slack_index(1, r / nt, r % nt)],
+                                )
+                            })
+                            .collect();
+                        let b = inst.b.clone();
+                        (
+                            Box::new(move |x| inst.objective(s, x)),
+                            &s.constraints,
+                            b,
+                            0,
+                            slacks,
+                        )
+                    }
+                    (None, Some(s)) => {
+                        let inst = s.instance(data.clone());
+                        let slacks = (0..np * nt)
+                            .map(|r| {
+                                (
+                                    w[s.slack_col(0, r / nt, r % nt)],
+                                    w[s.slack_col(1, r / nt, r % nt)],
+                                )
+                            })
+                            .collect();
+                        let b = inst.b.clone();
+                        let f = move |x: &[f64]| inst.objective_parts(s, x).total();
+                        (Box::new(f), &s.constraints, b, s.n_equalities, slacks)
+                    }
+                    (None, None) => unreachable!("one formulation is always there"),
+                };
 
             // Stationarity: ∇f (finite differences) + Aᵀ y = 0.
-            let g = fd_gradient(|x| inst.objective(s, x), w);
-            let aty = s.constraints.tmul(y);
+            let g = fd_gradient(&objective, w);
+            let aty = a.tmul(y);
             let gscale = 1.0 + g.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             let stat = g
                 .iter()
@@ -56,11 +100,17 @@ fn returned_solutions_satisfy_kkt_checked_independently() {
                 .fold(0.0f64, |m, (a, b)| m.max((a + b).abs()));
             assert!(stat / gscale < 1e-5, "{tag}: stationarity {stat:e}");
 
-            // Dual feasibility and complementarity.
-            let aw = s.constraints.mul(w);
-            for i in 0..y.len() {
+            // Equality rows hold; dual feasibility and complementarity of the inequality rows.
+            let aw = a.mul(w);
+            for i in 0..n_eq {
+                assert!(
+                    (aw[i] - b[i]).abs() < 1e-7 * (1.0 + b[i].abs()),
+                    "{tag}: equality {i}"
+                );
+            }
+            for i in n_eq..y.len() {
                 assert!(y[i] >= -1e-9, "{tag}: multiplier {i} = {}", y[i]);
-                let gap = inst.b[i] - aw[i];
+                let gap = b[i] - aw[i];
                 assert!(
                     (y[i] * gap).abs() < 1e-6 * gscale,
                     "{tag}: complementarity row {i}"
@@ -69,7 +119,7 @@ fn returned_solutions_satisfy_kkt_checked_independently() {
 
             // Primal feasibility, from the plan re-simulated by the plant.
             let mut h = h0.to_vec();
-            for j in 0..s.horizon {
+            for j in 0..np {
                 let u = &step.plan.inputs[j];
                 let d = &data.demands[j];
                 assert!(balance.residual(u, d) <= 1e-9, "{tag}: balance at {j}");
@@ -87,8 +137,7 @@ fn returned_solutions_satisfy_kkt_checked_independently() {
                         "{tag}: predicted level"
                     );
                     assert!(h[t] >= tank.level_min_m - 1e-6 && h[t] <= tank.level_max_m + 1e-6);
-                    let lo = w[s.slack_index(0, j, t)];
-                    let hi = w[s.slack_index(1, j, t)];
+                    let (lo, hi) = slacks[j * nt + t];
                     assert!(lo >= -1e-7 && hi >= -1e-7, "{tag}: slacks");
                     assert!(h[t] >= tank.safety_min_m - lo - 1e-6, "{tag}: band low");
                     assert!(h[t] <= tank.safety_max_m + hi + 1e-6, "{tag}: band high");
@@ -96,7 +145,7 @@ fn returned_solutions_satisfy_kkt_checked_independently() {
             }
             // The objective reported is the objective of the returned point.
             assert!(
-                (inst.objective(s, w) - step.plan.objective).abs()
+                (objective(w) - step.plan.objective).abs()
                     < 1e-12 * (1.0 + step.plan.objective.abs())
             );
         }

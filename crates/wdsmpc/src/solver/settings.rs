@@ -51,13 +51,32 @@ pub enum QpFormulation {
     Condensed,
     /// With the level changes as extra variables tied by the stage-wise dynamics (equality
     /// rows): a sparse, banded KKT system.
-    #[default]
     Lifted,
     /// Nothing condensed ([`crate::stagewise`]): the blocked quantities in actuator flows, the
     /// levels and the slacks as variables, every row sparse, the junction balance as equality
     /// rows; no dense matrix of the horizon's size is formed. For large networks and long
     /// horizons; Clarabel only.
     Stagewise,
+    /// The condensed QP when the dense backend solves it (see [`QpBackend::Auto`]), else the
+    /// stage-wise one.
+    #[default]
+    Auto,
+}
+
+impl QpFormulation {
+    /// Whether a controller with these settings solves the stage-wise OCP, for `n_z` blocked
+    /// inputs.
+    pub fn is_stagewise(settings: &QpSettings, n_z: usize) -> bool {
+        match settings.formulation {
+            QpFormulation::Stagewise => true,
+            QpFormulation::Condensed | QpFormulation::Lifted => false,
+            QpFormulation::Auto => match settings.backend {
+                QpBackend::Dense => false,
+                QpBackend::Auto => n_z > AUTO_DENSE_MAX_Z,
+                QpBackend::Clarabel => true,
+            },
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -77,7 +96,7 @@ impl Default for QpSettings {
     fn default() -> Self {
         QpSettings {
             backend: QpBackend::Auto,
-            formulation: QpFormulation::Lifted,
+            formulation: QpFormulation::Auto,
             tolerance: 1e-9,
             max_iterations: 200,
             iterative_refinement: false,

@@ -1,5 +1,8 @@
 //! Helpers shared by the QP tests: random controller states and closed-loop costs.
 
+// Each test binary compiles this module and uses only part of it.
+#![allow(dead_code)]
+
 use wdsmpc::mpc::Mpc;
 use wdsmpc::ocp::{OcpData, OcpInstance, OcpStructure};
 use wdsmpc::solver::QpSettings;
@@ -105,4 +108,38 @@ impl CondensedQp<'_> {
             .map(|(d, h)| d * h)
             .sum::<f64>()
     }
+}
+
+// H(q) = B q + C (positive on the range), η = ETA: P = γ/3.6e6 · (B q² + C q) / ETA.
+pub const HEAD_B: f64 = 0.05;
+pub const HEAD_C: f64 = 40.0;
+pub const ETA: f64 = 0.7;
+
+/// The reference problem with a convex pump power (see the constants), started from the held
+/// input only, with tight tolerances.
+pub fn convex_problem() -> Problem {
+    let text = wdsmpc::config::DEFAULT_CONFIG_TOML
+        .replace(
+            "head_coeffs_abc = [-0.00032, 0.0, 55.0]",
+            &format!("head_coeffs_abc = [0.0, {HEAD_B}, {HEAD_C}]"),
+        )
+        .replace(
+            "head_coeffs_abc = [-0.0002, 0.0, 48.0]",
+            &format!("head_coeffs_abc = [0.0, {HEAD_B}, {HEAD_C}]"),
+        )
+        .replace(
+            "efficiency_coeffs_abc = [-2e-05, 0.006, 0.3]",
+            &format!("efficiency_coeffs_abc = [0.0, 0.0, {ETA}]"),
+        )
+        .replace(
+            "efficiency_coeffs_abc = [-1.25e-05, 0.0045, 0.35]",
+            &format!("efficiency_coeffs_abc = [0.0, 0.0, {ETA}]"),
+        );
+    let mut p = Problem::from_toml(&text).unwrap();
+    p.controller.solver.starts = vec![wdsmpc::solver::StartPoint::Hold];
+    // Tight tolerances: with w_Δ = 0.001 some directions are flat, and the default KKT tolerance
+    // (1e-6 on gradients) would leave the inputs about 1e-3 m³/h from the exact optimum.
+    p.controller.solver.qp.tolerance = 1e-11;
+    p.controller.solver.kkt_tolerance = 1e-10;
+    p
 }
