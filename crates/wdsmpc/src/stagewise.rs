@@ -36,7 +36,7 @@ use crate::network::Network;
 use crate::ocp::{KktResiduals, ObjectiveParts, OcpData, OcpPump};
 use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome};
 use crate::solver::settings::{QpSettings, SqpSettings};
-use crate::solver::sqp::SqpProblem;
+use crate::solver::sqp::{max_step_of, SqpProblem};
 
 /// What a constraint row of the stage-wise OCP says (its right-hand side depends on it).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -698,6 +698,16 @@ impl SqpProblem for StagewiseSqp<'_> {
     }
     fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals {
         self.inst.kkt_residuals(self.s, x, y)
+    }
+    fn extrapolates(&self) -> bool {
+        true
+    }
+    fn max_step(&self, x: &[f64], d: &[f64]) -> f64 {
+        let ne = self.s.n_equalities;
+        let r = self.inst.residuals(self.s, x);
+        let ad = self.s.constraints.mul(d);
+        let rows = r[ne..].iter().copied().zip(ad[ne..].iter().copied());
+        max_step_of(rows, linalg::norm_inf(&self.inst.b))
     }
     /// The QP in `x` itself, `min ½ xᵀBx + (g − B x_k)ᵀx s.t. the rows`, as Clarabel takes it
     /// best; returns the step `x − x_k`.

@@ -179,3 +179,30 @@ fn both_forms_give_the_same_closed_loop_on_a_generated_network() {
         assert!(rel < 1e-6, "{strategy}: {costs:?} (rel {rel:e})");
     }
 }
+
+/// Where the convexified Hessian drops negative pump curvature the SQP converges linearly, each
+/// step a fixed fraction of the last; the extrapolating line search cuts that short. Measured on
+/// a generated 8-tank network over 4 closed-loop steps: without it one step ends at the
+/// iteration limit.
+#[test]
+fn extrapolation_cuts_the_sqp_iterations_on_a_generated_network() {
+    let mut problem = generated_problem(8, 1);
+    problem.scenario.simulation_steps = 4;
+    let run = |extrapolation: bool| {
+        let mut controller = problem.controller.clone();
+        controller.solver.extrapolation = extrapolation;
+        controller.solver.qp.formulation = QpFormulation::Stagewise;
+        let sample = problem.scenario.sample_time_h;
+        let mpc = Mpc::new(&problem.network, sample, &controller, Strategy::None).unwrap();
+        let run = wdsmpc::sim::run_closed_loop_with(&problem, mpc, |_| {}).unwrap();
+        let converged = run.records.iter().all(|r| r.outcome.label() == "converged");
+        let iterations: usize = run.records.iter().map(|r| r.sqp_iterations).sum();
+        (iterations, converged)
+    };
+    let (with, without) = (run(true), run(false));
+    assert!(with.1, "every step converges with extrapolation");
+    assert!(
+        (with.0 as f64) < 0.8 * without.0 as f64,
+        "SQP iterations with {with:?} vs without {without:?}"
+    );
+}

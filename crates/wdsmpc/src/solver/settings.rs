@@ -42,6 +42,10 @@ pub enum QpBackend {
 /// Largest number of blocked inputs for which `auto` picks the dense backend.
 pub const AUTO_DENSE_MAX_Z: usize = 48;
 
+/// Largest number of blocked inputs for which `formulation = "auto"` keeps the condensed OCP
+/// (with Clarabel on the lifted QP above [`AUTO_DENSE_MAX_Z`]); beyond, the stage-wise one.
+pub const AUTO_CONDENSED_MAX_Z: usize = 96;
+
 /// How the QP subproblem is handed to the backend. Both forms have the same solution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -57,8 +61,9 @@ pub enum QpFormulation {
     /// rows; no dense matrix of the horizon's size is formed. For large networks and long
     /// horizons; Clarabel only.
     Stagewise,
-    /// The condensed QP when the dense backend solves it (see [`QpBackend::Auto`]), else the
-    /// stage-wise one.
+    /// The condensed OCP up to [`AUTO_CONDENSED_MAX_Z`] blocked inputs (the dense backend up to
+    /// [`AUTO_DENSE_MAX_Z`], then Clarabel on the lifted QP), else the stage-wise one; with
+    /// `backend = "clarabel"` always the stage-wise one, with `"dense"` never.
     #[default]
     Auto,
 }
@@ -72,7 +77,7 @@ impl QpFormulation {
             QpFormulation::Condensed | QpFormulation::Lifted => false,
             QpFormulation::Auto => match settings.backend {
                 QpBackend::Dense => false,
-                QpBackend::Auto => n_z > AUTO_DENSE_MAX_Z,
+                QpBackend::Auto => n_z > AUTO_CONDENSED_MAX_Z,
                 QpBackend::Clarabel => true,
             },
         }
@@ -120,6 +125,9 @@ pub struct SqpSettings {
     pub hessian_regularization: f64,
     /// Starting points tried at every solve; the best converged result is kept.
     pub starts: Vec<StartPoint>,
+    /// Stage-wise form only: let the line search go beyond the full step when the objective
+    /// is flatter along it than the QP model (see `solver::sqp`).
+    pub extrapolation: bool,
     pub qp: QpSettings,
 }
 
@@ -127,6 +135,7 @@ impl Default for SqpSettings {
     fn default() -> Self {
         SqpSettings {
             kkt_tolerance: 1e-6,
+            extrapolation: true,
             max_iterations: 50,
             max_backtracks: 30,
             armijo: 1e-4,

@@ -35,6 +35,16 @@ pub trait SqpProblem {
     /// The ℓ1 constraint violation of the merit function.
     fn violation_l1(&self, x: &[f64]) -> f64;
     fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals;
+    /// The largest step `α ≥ 1` along `d` from `x` that stays feasible (see [`max_step_of`]).
+    fn max_step(&self, x: &[f64], d: &[f64]) -> f64;
+    /// Whether the line search may go beyond the full step ([`extrapolate`]) and the stop test
+    /// may use the QP's multipliers after a short step (with `SqpSettings::extrapolation`).
+    /// Yes for the stage-wise form, meant for large networks where the SQP otherwise converges
+    /// linearly; no for the condensed form, whose results on the reference network stay as
+    /// they were.
+    fn extrapolates(&self) -> bool {
+        false
+    }
     /// Builds the QP at `x` (gradient `g`) and solves it; the outcome's `x` is the step `d`
     /// and its `y` the QP's multipliers (one per row).
     fn qp_step(&mut self, x: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome;
@@ -65,6 +75,14 @@ impl SqpProblem for CondensedSqp<'_> {
     }
     fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals {
         self.inst.kkt_residuals(self.s, x, y)
+    }
+    fn max_step(&self, w: &[f64], d: &[f64]) -> f64 {
+        let (aw, ad) = (self.s.constraints.mul(w), self.s.constraints.mul(d));
+        let rows = aw.into_iter().zip(&self.inst.b).zip(ad);
+        max_step_of(
+            rows.map(|((aw, b), ad)| (aw - b, ad)),
+            linalg::norm_inf(&self.inst.b),
+        )
     }
     fn qp_step(&mut self, w: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome {
         let (s, inst) = (self.s, self.inst);
@@ -129,12 +147,20 @@ pub fn solve_from(
             let trial: Vec<f64> = w.iter().zip(&d).map(|(w, d)| w + alpha * d).collect();
             let phi = p.objective(&trial) + mu * p.violation_l1(&trial);
             if phi.is_finite() && phi <= phi0 + settings.armijo * alpha * slope.min(0.0) {
-                accepted = Some(trial);
+                accepted = Some((trial, phi));
                 break;
             }
             alpha *= 0.5;
         }
-        let Some(next) = accepted else {
+        let extrapolating = settings.extrapolation && p.extrapolates();
+        if let Some((full, phi_full)) = accepted.as_ref().filter(|_| alpha == 1.0 && extrapolating)
+        {
+            if let Some((a, trial)) = extrapolate(p, &w, &d, &g, full, *phi_full, mu) {
+                alpha = a;
+                accepted = Some((trial, 0.0));
+            }
+        }
+        let Some((next, _)) = accepted else {
             status = SqpStatus::LineSearchFailed;
             info.message = Some(format!(
                 "no sufficient decrease after {} halvings (directional derivative {slope:.3e})",
@@ -145,10 +171,19 @@ pub fn solve_from(
         // Update.
         w = next;
         for (yi, qi) in y.iter_mut().zip(&qp.y) {
-            *yi += alpha * (qi - *yi);
+            *yi += alpha.min(1.0) * (qi - *yi);
         }
-        // Test convergence at the new point.
+        // Test convergence at the new point, with the better of the damped multipliers and
+        // the QP's own (after a short step the damped ones lag behind; either is a valid
+        // certificate, and `y` serves only this test).
         kkt = p.kkt_residuals(&w, &y);
+        if alpha < 1.0 && extrapolating {
+            let kkt_qp = p.kkt_residuals(&w, &qp.y);
+            if kkt_qp.max() < kkt.max() {
+                kkt = kkt_qp;
+                y.clone_from(&qp.y);
+            }
+        }
         if kkt.max() <= settings.kkt_tolerance {
             status = SqpStatus::Converged;
             break;
@@ -178,6 +213,52 @@ pub fn solve_from(
         y,
         info,
     }
+}
+
+/// Longest step along `d` that [`extrapolate`] takes.
+const MAX_EXTRAPOLATION: f64 = 10.0;
+
+/// A step longer than the QP's along `d`, when the full step was accepted and the objective's
+/// curvature along `d` is smaller than the QP model's (it is, where the convexified Hessian has
+/// dropped negative pump curvature; there the SQP otherwise converges linearly, each step a fixed
+/// fraction of the last). The curvature along `d` comes from the objective itself, `c = 2 (f(w +
+/// d) − f(w) − gᵀd)`; the step is the minimiser `−gᵀd / c` of that parabola, cut to the
+/// constraints ([`SqpProblem::max_step`]) and to [`MAX_EXTRAPOLATION`], and kept only if the
+/// merit is lower there than at the full step. Returns `(α, w + α d)`.
+fn extrapolate(
+    p: &impl SqpProblem,
+    w: &[f64],
+    d: &[f64],
+    g: &[f64],
+    full: &[f64],
+    phi_full: f64,
+    mu: f64,
+) -> Option<(f64, Vec<f64>)> {
+    let slope = linalg::dot(g, d);
+    let curvature = 2.0 * (p.objective(full) - p.objective(w) - slope);
+    if slope >= 0.0 || curvature <= 0.0 {
+        return None;
+    }
+    let alpha = (-slope / curvature)
+        .min(p.max_step(w, d))
+        .min(MAX_EXTRAPOLATION);
+    if alpha < 1.25 {
+        return None;
+    }
+    let trial: Vec<f64> = w.iter().zip(d).map(|(w, d)| w + alpha * d).collect();
+    let phi = p.objective(&trial) + mu * p.violation_l1(&trial);
+    (phi.is_finite() && phi < phi_full).then_some((alpha, trial))
+}
+
+/// The largest `α ≥ 1` such that `w + α d` keeps every inequality row that is inactive at `w`
+/// (rows active at `w` that `d` moves along, `|a·d|` tiny, do not limit it); `rows` gives
+/// `(a·w − b, a·d)` per inequality row.
+pub fn max_step_of(rows: impl Iterator<Item = (f64, f64)>, scale: f64) -> f64 {
+    let tol = 1e-9 * (1.0 + scale);
+    rows.filter(|&(_, ad)| ad > tol)
+        .map(|(r, ad)| (-r).max(0.0) / ad)
+        .fold(f64::INFINITY, f64::min)
+        .max(1.0)
 }
 
 /// The linear term and right-hand side of the QP at `w`, in the form the backend takes
@@ -260,4 +341,25 @@ fn rank(r: &SqpResult) -> (u8, f64) {
             f64::INFINITY
         },
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::max_step_of;
+
+    #[test]
+    fn the_longest_step_stops_at_the_first_inactive_row_reached() {
+        // Rows (a·w − b, a·d): slack 3 closing at 1 per unit, slack 1 closing at 0.25 per
+        // unit, one opening, one active row moved along (a·d = 0): α = min(3, 4) = 3.
+        let rows = [(-3.0, 1.0), (-1.0, 0.25), (-2.0, -1.0), (0.0, 0.0)];
+        assert_eq!(max_step_of(rows.into_iter(), 1.0), 3.0);
+        // Nothing closes: unbounded; a row reached before α = 1 still allows the full step.
+        assert_eq!(max_step_of([(-1.0, -1.0)].into_iter(), 1.0), f64::INFINITY);
+        assert_eq!(max_step_of([(-0.5, 1.0)].into_iter(), 1.0), 1.0);
+        // An active row that d leaves through (a·d > 0) pins α to 1.
+        assert_eq!(
+            max_step_of([(0.0, 1e-3), (-5.0, 1.0)].into_iter(), 1.0),
+            1.0
+        );
+    }
 }

@@ -39,7 +39,7 @@ impl SqpWorkspace {
             .ok(),
             _ => None,
         };
-        let lifted = settings.qp.formulation == QpFormulation::Lifted && dense.is_none();
+        let lifted = settings.qp.formulation != QpFormulation::Condensed && dense.is_none();
         let step_form = dense.is_some();
         let qp: Box<dyn QpSolver> = match dense {
             Some(ipm) => Box::new(ipm),
