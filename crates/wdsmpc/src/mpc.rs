@@ -117,7 +117,7 @@ enum Formulation {
     /// In the actuator flows, nothing condensed ([`StagewiseStructure`]).
     Stagewise {
         structure: Box<StagewiseStructure>,
-        workspace: StagewiseWorkspace,
+        workspace: Box<StagewiseWorkspace>,
     },
 }
 
@@ -153,7 +153,7 @@ impl Mpc {
         let n_z = map.n_blocks() * JunctionBalance::new(network).n_free();
         let form = if QpFormulation::is_stagewise(&controller.solver.qp, n_z) {
             let structure = StagewiseStructure::new(network, sample_time_h, weights, slack, map);
-            let workspace = structure.qp_solver(&controller.solver.qp);
+            let workspace = Box::new(structure.qp_solver(&controller.solver.qp));
             Formulation::Stagewise {
                 structure: Box::new(structure),
                 workspace,

@@ -8,6 +8,9 @@ use wdsmpc::mpc::Mpc;
 use wdsmpc::solver::QpFormulation;
 use wdsmpc::{Problem, Strategy};
 
+/// The objective of the problem as solved.
+type Objective<'a> = Box<dyn Fn(&[f64]) -> f64 + 'a>;
+
 fn fd_gradient(f: impl Fn(&[f64]) -> f64, w: &[f64]) -> Vec<f64> {
     let mut x = w.to_vec();
     (0..w.len())
@@ -52,7 +55,7 @@ fn returned_solutions_satisfy_kkt_checked_independently() {
             // The problem as solved: objective, rows (equalities first) and slacks.
             let np = problem.controller.horizon;
             let nt = net.tanks.len();
-            let (objective, a, b, n_eq, slacks): (Box<dyn Fn(&[f64]) -> f64>, _, _, _, Vec<_>) =
+            let (objective, a, b, n_eq, slacks): (Objective, _, _, _, Vec<_>) =
                 match (mpc.condensed(), mpc.stagewise()) {
                     (Some(s), _) => {
                         let inst = s.instance(data.clone());

@@ -45,12 +45,10 @@ fn check_same_point(problem: &Problem, strategy: Strategy, data: &OcpData, z_see
 
     // The point satisfies the stage-wise equality rows (balance and dynamics).
     let ax = s.constraints.mul(&x);
-    for r in 0..s.n_equalities {
+    for (r, (ax, b)) in ax.iter().zip(&si.b).take(s.n_equalities).enumerate() {
         assert!(
-            (ax[r] - si.b[r]).abs() <= 1e-9 * (1.0 + si.b[r].abs()),
-            "{tag}: equality row {r}: {} vs {}",
-            ax[r],
-            si.b[r]
+            (ax - b).abs() <= 1e-9 * (1.0 + b.abs()),
+            "{tag}: equality row {r}: {ax} vs {b}"
         );
     }
     assert!(
