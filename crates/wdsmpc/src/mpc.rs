@@ -117,7 +117,8 @@ enum Formulation {
     /// In the actuator flows, nothing condensed ([`StagewiseStructure`]).
     Stagewise {
         structure: Box<StagewiseStructure>,
-        workspace: Box<StagewiseWorkspace>,
+        /// One per starting point, so that the starts can run on threads of their own.
+        workspaces: Vec<StagewiseWorkspace>,
     },
 }
 
@@ -153,10 +154,12 @@ impl Mpc {
         let n_z = map.n_blocks() * JunctionBalance::new(network).n_free();
         let form = if QpFormulation::is_stagewise(&controller.solver.qp, n_z) {
             let structure = StagewiseStructure::new(network, sample_time_h, weights, slack, map);
-            let workspace = Box::new(structure.qp_solver(&controller.solver.qp));
+            let workspaces = (0..controller.solver.starts.len())
+                .map(|_| structure.qp_solver(&controller.solver.qp))
+                .collect();
             Formulation::Stagewise {
                 structure: Box::new(structure),
-                workspace,
+                workspaces,
             }
         } else {
             let structure = OcpStructure::new(network, sample_time_h, weights, slack, map);
@@ -335,17 +338,12 @@ impl Mpc {
             }
             Formulation::Stagewise {
                 structure,
-                workspace,
+                workspaces,
             } => {
                 let s: &StagewiseStructure = structure;
                 let inst = s.instance(data.clone());
                 let starts = distinct(starts_z.iter().map(|(p, z)| (*p, inst.point_of(s, z))));
-                let mut problem = StagewiseSqp {
-                    s,
-                    inst: &inst,
-                    ws: workspace,
-                };
-                let result = solver::solve(&mut problem, &starts, &self.settings);
+                let result = solve_stagewise(s, &inst, &starts, workspaces, &self.settings);
                 let plan = Plan::new(
                     &inst.data,
                     inst.inputs(s, &result.w),
@@ -433,6 +431,43 @@ impl Plan {
             kkt: KktResiduals::default(),
         }
     }
+}
+
+/// The SQP from every start, each on its own thread and workspace when
+/// `SqpSettings::parallel_starts` is set (the starts are independent; the kept result is the
+/// same as one after the other).
+fn solve_stagewise(
+    s: &StagewiseStructure,
+    inst: &crate::stagewise::StagewiseInstance,
+    starts: &[(StartPoint, Vec<f64>)],
+    workspaces: &mut [StagewiseWorkspace],
+    settings: &SqpSettings,
+) -> SqpResult {
+    let clock = std::time::Instant::now();
+    let run = |(start, x0): &(StartPoint, Vec<f64>), ws: &mut StagewiseWorkspace| {
+        let mut problem = StagewiseSqp { s, inst, ws };
+        solver::solve_from(&mut problem, x0, *start, settings)
+    };
+    let results: Vec<SqpResult> = if settings.parallel_starts && starts.len() > 1 {
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = starts
+                .iter()
+                .zip(workspaces.iter_mut())
+                .map(|(start, ws)| scope.spawn(move || run(start, ws)))
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("an SQP start does not panic"))
+                .collect()
+        })
+    } else {
+        starts
+            .iter()
+            .zip(workspaces.iter_mut())
+            .map(|(start, ws)| run(start, ws))
+            .collect()
+    };
+    solver::sqp::best_of(results, clock.elapsed().as_secs_f64())
 }
 
 /// The starting points without repeats (without a previous plan the warm start is the hold

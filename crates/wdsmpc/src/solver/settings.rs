@@ -128,6 +128,9 @@ pub struct SqpSettings {
     /// Stage-wise form only: let the line search go beyond the full step when the objective
     /// is flatter along it than the QP model (see `solver::sqp`).
     pub extrapolation: bool,
+    /// Stage-wise form only: run the starts on threads of their own (the result is the same as
+    /// one after the other; the step's wall time is that of the slowest start).
+    pub parallel_starts: bool,
     pub qp: QpSettings,
 }
 
@@ -136,6 +139,7 @@ impl Default for SqpSettings {
         SqpSettings {
             kkt_tolerance: 1e-6,
             extrapolation: true,
+            parallel_starts: true,
             max_iterations: 50,
             max_backtracks: 30,
             armijo: 1e-4,

@@ -298,10 +298,19 @@ pub fn solve(
 ) -> SqpResult {
     assert!(!starts.is_empty(), "at least one start");
     let clock = Instant::now();
+    let results = starts
+        .iter()
+        .map(|(start, w0)| solve_from(p, w0, *start, settings))
+        .collect();
+    best_of(results, clock.elapsed().as_secs_f64())
+}
+
+/// The best of the results of several starts (converged first, then the lowest objective), with
+/// the counters of all of them summed and `solve_time_s` the wall time of them all.
+pub fn best_of(results: Vec<SqpResult>, solve_time_s: f64) -> SqpResult {
     let mut best: Option<SqpResult> = None;
     let mut total = SqpInfo::default();
-    for (start, w0) in starts {
-        let r = solve_from(p, w0, *start, settings);
+    for r in results {
         total.iterations += r.info.iterations;
         total.qp_iterations += r.info.qp_iterations;
         total.qp_rescues += r.info.qp_rescues;
@@ -318,7 +327,7 @@ pub fn solve(
         }
     }
     let mut best = best.expect("one start at least");
-    total.solve_time_s = clock.elapsed().as_secs_f64();
+    total.solve_time_s = solve_time_s;
     if best.status == SqpStatus::Converged {
         total.message = None;
     }
