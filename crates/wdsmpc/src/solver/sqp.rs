@@ -155,7 +155,12 @@ pub fn solve_from(
         let extrapolating = settings.extrapolation && p.extrapolates();
         if let Some((full, phi_full)) = accepted.as_ref().filter(|_| alpha == 1.0 && extrapolating)
         {
-            if let Some((a, trial)) = extrapolate(p, &w, &d, &g, full, *phi_full, mu) {
+            // A full step that passes the stop test is taken as it is: the QP step is accurate
+            // on the directions the model gets right, and going further would spoil them.
+            let done = p.kkt_residuals(full, &qp.y).max() <= settings.kkt_tolerance;
+            if let Some((a, trial)) =
+                extrapolate(p, &w, &d, &g, full, *phi_full, mu).filter(|_| !done)
+            {
                 alpha = a;
                 accepted = Some((trial, 0.0));
             }
