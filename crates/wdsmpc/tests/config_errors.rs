@@ -309,6 +309,26 @@ fn bad_solver_setting_is_rejected() {
         &edited("starts = [\"warm\", \"hold\"]", "starts = []"),
         &["controller.solver.starts"],
     );
+    let qp = "starts = [\"warm\", \"hold\"]\n\n[controller.solver.qp]\n";
+    rejects(
+        &edited(
+            "starts = [\"warm\", \"hold\"]",
+            &format!("{qp}backend = \"dense\"\nformulation = \"stagewise\""),
+        ),
+        &[
+            "controller.solver.qp.backend",
+            "dense",
+            "stagewise",
+            "clarabel",
+        ],
+    );
+    rejects(
+        &edited(
+            "starts = [\"warm\", \"hold\"]",
+            &format!("{qp}formulation = \"sparse\""),
+        ),
+        &["sparse", "stagewise", "auto"],
+    );
 }
 
 #[test]

@@ -214,3 +214,52 @@ impl SqpSettings {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn auto_picks_the_formulation_by_backend_and_size() {
+        let with = |backend, formulation| QpSettings {
+            backend,
+            formulation,
+            ..QpSettings::default()
+        };
+        let auto = with(QpBackend::Auto, QpFormulation::Auto);
+        // The reference network: 18 (blocked) and 72 (none) inputs stay condensed.
+        assert!(!QpFormulation::is_stagewise(&auto, 18));
+        assert!(!QpFormulation::is_stagewise(&auto, AUTO_CONDENSED_MAX_Z));
+        assert!(QpFormulation::is_stagewise(&auto, AUTO_CONDENSED_MAX_Z + 1));
+        let clarabel = with(QpBackend::Clarabel, QpFormulation::Auto);
+        assert!(QpFormulation::is_stagewise(&clarabel, 18));
+        let dense = with(QpBackend::Dense, QpFormulation::Auto);
+        assert!(!QpFormulation::is_stagewise(&dense, 10_000));
+        for f in [QpFormulation::Lifted, QpFormulation::Condensed] {
+            assert!(!QpFormulation::is_stagewise(
+                &with(QpBackend::Auto, f),
+                10_000
+            ));
+        }
+        assert!(QpFormulation::is_stagewise(
+            &with(QpBackend::Auto, QpFormulation::Stagewise),
+            1
+        ));
+    }
+
+    #[test]
+    fn stagewise_with_the_dense_backend_is_rejected_naming_the_field() {
+        let mut s = SqpSettings::default();
+        s.qp.backend = QpBackend::Dense;
+        s.qp.formulation = QpFormulation::Stagewise;
+        let (field, value, expected) = s.validate().unwrap_err();
+        assert_eq!(field, "qp.backend");
+        assert!(
+            value.contains("dense") && value.contains("stagewise"),
+            "{value}"
+        );
+        assert!(expected.contains("clarabel"), "{expected}");
+        s.qp.backend = QpBackend::Clarabel;
+        assert!(s.validate().is_ok());
+    }
+}
