@@ -15,8 +15,9 @@
 //! ```
 //!
 //! with `P_p(q) = γ/1000 · q/3600 · H(q)/η(q)` the pump power. The modules follow the data:
-//! [`network`] → [`scenario`] → [`model`] → [`blocking`] → [`ocp`] → [`solver`] → [`mpc`] →
-//! [`sim`] → [`metrics`] → [`output`]; [`config`] turns a TOML file into a validated [`Problem`].
+//! [`network`] → [`scenario`] → [`model`] → [`blocking`] → [`ocp`] (condensed) or
+//! [`stagewise`] (sparse, for large networks) → [`solver`] → [`mpc`] → [`sim`] → [`metrics`] →
+//! [`output`]; [`config`] turns a TOML file into a validated [`Problem`].
 //!
 //! ```
 //! use wdsmpc::{mpc::Mpc, Problem, Strategy};

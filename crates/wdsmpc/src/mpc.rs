@@ -1,6 +1,8 @@
 //! The receding-horizon controller: builds each step's OCP from the measured levels, the forecast
 //! and the last applied input, solves it from its starting points (the previous plan shifted
-//! first), and returns the first input of the plan.
+//! first), and returns the first input of the plan. The OCP is held in the form the solver
+//! settings choose (`qp.formulation`): condensed on the blocked inputs ([`crate::ocp`]) or
+//! stage-wise in the actuator flows ([`crate::stagewise`]); both give the same plans.
 //!
 //! A failed solve never stops the loop: the controller falls back to the previous plan shifted
 //! (or the last input held), projected onto the actuator bounds and the junction balance, and

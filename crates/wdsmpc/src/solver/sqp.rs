@@ -37,7 +37,7 @@ pub trait SqpProblem {
     fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals;
     /// The largest step `α ≥ 1` along `d` from `x` that stays feasible (see [`max_step_of`]).
     fn max_step(&self, x: &[f64], d: &[f64]) -> f64;
-    /// Whether the line search may go beyond the full step ([`extrapolate`]) and the stop test
+    /// Whether the line search may go beyond the full step (`extrapolate`, below) and the stop test
     /// may use the QP's multipliers after a short step (with `SqpSettings::extrapolation`).
     /// Yes for the stage-wise form, meant for large networks where the SQP otherwise converges
     /// linearly; no for the condensed form, whose results on the reference network stay as
