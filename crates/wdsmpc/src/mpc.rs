@@ -114,7 +114,8 @@ enum Formulation {
     /// In the blocked inputs ([`OcpStructure`]): condensed or lifted QP, dense or Clarabel.
     Condensed {
         structure: Box<OcpStructure>,
-        workspace: SqpWorkspace,
+        /// One per starting point, so that the starts can run on threads of their own.
+        workspaces: Vec<SqpWorkspace>,
     },
     /// In the actuator flows, nothing condensed ([`StagewiseStructure`]).
     Stagewise {
@@ -130,6 +131,8 @@ pub struct Mpc {
     settings: SqpSettings,
     /// The free-input sequence of the last plan (Np · n_v), for the warm start.
     last_plan_v: Option<Vec<f64>>,
+    /// Wall time of the last step's solve, to decide whether its starts are worth threads.
+    last_solve_s: f64,
 }
 
 /// What both formulations share, by reference.
@@ -165,16 +168,19 @@ impl Mpc {
             }
         } else {
             let structure = OcpStructure::new(network, sample_time_h, weights, slack, map);
-            let workspace = SqpWorkspace::new(&structure, &controller.solver);
+            let workspaces = (0..controller.solver.starts.len())
+                .map(|_| SqpWorkspace::new(&structure, &controller.solver))
+                .collect();
             Formulation::Condensed {
                 structure: Box::new(structure),
-                workspace,
+                workspaces,
             }
         };
         Ok(Mpc {
             form,
             settings: controller.solver.clone(),
             last_plan_v: None,
+            last_solve_s: 0.0,
         })
     }
 
@@ -225,11 +231,17 @@ impl Mpc {
         }
     }
 
-    /// Replaces the QP backend of the condensed formulation (a seam for tests: a backend that
-    /// fails on purpose). Does nothing for the stage-wise formulation.
-    pub fn set_qp_solver(&mut self, qp: Box<dyn crate::solver::qp::QpSolver>) {
-        if let Formulation::Condensed { workspace, .. } = &mut self.form {
-            workspace.qp = qp;
+    /// Replaces the QP backend of the condensed formulation by what `make` builds, one per
+    /// start (a seam for tests: a backend that fails on purpose). Does nothing for the
+    /// stage-wise formulation.
+    pub fn set_qp_solver(
+        &mut self,
+        make: impl Fn() -> Box<dyn crate::solver::qp::QpSolver + Send>,
+    ) {
+        if let Formulation::Condensed { workspaces, .. } = &mut self.form {
+            for ws in workspaces {
+                ws.qp = make();
+            }
         }
     }
 
@@ -310,10 +322,12 @@ impl Mpc {
                 (start, self.map().reduce(&v, &data.v_prev))
             })
             .collect();
+        let threads = self.settings.parallel_starts
+            && 1e3 * self.last_solve_s >= self.settings.parallel_min_step_ms;
         let (result, plan, b_scale, z) = match &mut self.form {
             Formulation::Condensed {
                 structure,
-                workspace,
+                workspaces,
             } => {
                 let s: &OcpStructure = structure;
                 let inst = s.instance(data.clone());
@@ -322,12 +336,10 @@ impl Mpc {
                         .iter()
                         .map(|(p, z)| (*p, inst.with_optimal_slacks(s, z))),
                 );
-                let mut problem = CondensedSqp {
-                    s,
-                    inst: &inst,
-                    ws: workspace,
-                };
-                let result = solver::solve(&mut problem, &starts, &self.settings);
+                let result = solve_starts(&starts, workspaces, threads, |(p, w0), ws| {
+                    let mut problem = CondensedSqp { s, inst: &inst, ws };
+                    solver::solve_from(&mut problem, w0, *p, &self.settings)
+                });
                 let plan = Plan::new(
                     &inst.data,
                     inst.inputs(s, &result.w),
@@ -345,7 +357,10 @@ impl Mpc {
                 let s: &StagewiseStructure = structure;
                 let inst = s.instance(data.clone());
                 let starts = distinct(starts_z.iter().map(|(p, z)| (*p, inst.point_of(s, z))));
-                let result = solve_stagewise(s, &inst, &starts, workspaces, &self.settings);
+                let result = solve_starts(&starts, workspaces, threads, |(p, x0), ws| {
+                    let mut problem = StagewiseSqp { s, inst: &inst, ws };
+                    solver::solve_from(&mut problem, x0, *p, &self.settings)
+                });
                 let plan = Plan::new(
                     &inst.data,
                     inst.inputs(s, &result.w),
@@ -359,6 +374,7 @@ impl Mpc {
         };
         let mut plan = plan;
         plan.kkt = result.kkt;
+        self.last_solve_s = result.info.solve_time_s;
         let usable = match result.status {
             SqpStatus::Converged => true,
             // An unconverged but feasible iterate is a valid (if suboptimal) plan.
@@ -435,22 +451,19 @@ impl Plan {
     }
 }
 
-/// The SQP from every start, each on its own thread and workspace when
-/// `SqpSettings::parallel_starts` is set (the starts are independent; the kept result is the
-/// same as one after the other).
-fn solve_stagewise(
-    s: &StagewiseStructure,
-    inst: &crate::stagewise::StagewiseInstance,
+/// The SQP from every start with `run`, each on its own thread and workspace when `threads`
+/// (the starts are independent and a workspace carries no state from one solve to the next
+/// that changes a result, so the kept result is the one of one start after the other), and the
+/// best of them.
+fn solve_starts<W: Send>(
     starts: &[(StartPoint, Vec<f64>)],
-    workspaces: &mut [StagewiseWorkspace],
-    settings: &SqpSettings,
+    workspaces: &mut [W],
+    threads: bool,
+    run: impl Fn(&(StartPoint, Vec<f64>), &mut W) -> SqpResult + Sync,
 ) -> SqpResult {
     let clock = std::time::Instant::now();
-    let run = |(start, x0): &(StartPoint, Vec<f64>), ws: &mut StagewiseWorkspace| {
-        let mut problem = StagewiseSqp { s, inst, ws };
-        solver::solve_from(&mut problem, x0, *start, settings)
-    };
-    let results: Vec<SqpResult> = if settings.parallel_starts && starts.len() > 1 {
+    let run = &run;
+    let results: Vec<SqpResult> = if threads && starts.len() > 1 {
         std::thread::scope(|scope| {
             let handles: Vec<_> = starts
                 .iter()

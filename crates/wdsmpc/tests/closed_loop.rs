@@ -157,7 +157,7 @@ fn a_failing_solver_falls_back_and_the_loop_goes_on() {
     let mut problem = Problem::reference();
     problem.scenario.simulation_steps = 12;
     let mut mpc = Mpc::new(&problem.network, 1.0, &problem.controller, Strategy::Idib).unwrap();
-    mpc.set_qp_solver(Box::new(FailingQp));
+    mpc.set_qp_solver(|| Box::new(FailingQp));
     let run = sim::run_closed_loop_with(&problem, mpc, |_| {}).unwrap();
     assert_eq!(run.records.len(), 12);
     let balance = JunctionBalance::new(&problem.network);

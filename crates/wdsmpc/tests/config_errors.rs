@@ -309,6 +309,13 @@ fn bad_solver_setting_is_rejected() {
         &edited("starts = [\"warm\", \"hold\"]", "starts = []"),
         &["controller.solver.starts"],
     );
+    rejects(
+        &edited(
+            "starts = [\"warm\", \"hold\"]",
+            "starts = [\"warm\", \"hold\"]\nparallel_min_step_ms = -1.0",
+        ),
+        &["controller.solver.parallel_min_step_ms", "-1", ">= 0"],
+    );
     let qp = "starts = [\"warm\", \"hold\"]\n\n[controller.solver.qp]\n";
     rejects(
         &edited(

@@ -205,22 +205,26 @@ fn extrapolation_cuts_the_sqp_iterations_on_a_generated_network() {
     );
 }
 
-/// The starts on threads of their own give exactly the plan of one after the other.
+/// The starts on threads of their own (at every step: `parallel_min_step_ms = 0`) give exactly
+/// the plan of one after the other, in both forms.
 #[test]
 fn parallel_starts_give_the_same_closed_loop() {
-    let mut problem = generated_problem(4, 3);
-    problem.scenario.simulation_steps = 4;
-    let records = |parallel: bool| {
-        let mut controller = problem.controller.clone();
-        controller.solver.parallel_starts = parallel;
-        controller.solver.qp.formulation = QpFormulation::Stagewise;
-        let sample = problem.scenario.sample_time_h;
-        let mpc = Mpc::new(&problem.network, sample, &controller, Strategy::Idib).unwrap();
-        let run = wdsmpc::sim::run_closed_loop_with(&problem, mpc, |_| {}).unwrap();
-        run.records
-            .iter()
-            .map(|r| (r.inputs.clone(), r.stage_cost, r.sqp_iterations))
-            .collect::<Vec<_>>()
-    };
-    assert_eq!(records(true), records(false));
+    let mut problem = generated_problem(8, 1);
+    problem.scenario.simulation_steps = 3;
+    for formulation in [QpFormulation::Stagewise, QpFormulation::Lifted] {
+        let records = |parallel: bool| {
+            let mut controller = problem.controller.clone();
+            controller.solver.parallel_starts = parallel;
+            controller.solver.parallel_min_step_ms = 0.0;
+            controller.solver.qp.formulation = formulation;
+            let sample = problem.scenario.sample_time_h;
+            let mpc = Mpc::new(&problem.network, sample, &controller, Strategy::Idib).unwrap();
+            let run = wdsmpc::sim::run_closed_loop_with(&problem, mpc, |_| {}).unwrap();
+            run.records
+                .iter()
+                .map(|r| (r.inputs.clone(), r.stage_cost, r.sqp_iterations))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(records(true), records(false), "{formulation:?}");
+    }
 }

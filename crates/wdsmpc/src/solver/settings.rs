@@ -128,9 +128,12 @@ pub struct SqpSettings {
     /// Stage-wise form only: let the line search go beyond the full step when the objective
     /// is flatter along it than the QP model (see `solver::sqp`).
     pub extrapolation: bool,
-    /// Stage-wise form only: run the starts on threads of their own (the result is the same as
-    /// one after the other; the step's wall time is that of the slowest start).
+    /// Run the starts on threads of their own (the result is the same as one after the other;
+    /// the step's wall time is that of the slowest start) ...
     pub parallel_starts: bool,
+    /// ... once the last step's solve took at least this long [ms]: on steps of a few
+    /// milliseconds (the reference network's) threads cost more than they save.
+    pub parallel_min_step_ms: f64,
     pub qp: QpSettings,
 }
 
@@ -140,6 +143,7 @@ impl Default for SqpSettings {
             kkt_tolerance: 1e-6,
             extrapolation: true,
             parallel_starts: true,
+            parallel_min_step_ms: 10.0,
             max_iterations: 50,
             max_backtracks: 30,
             armijo: 1e-4,
@@ -164,6 +168,13 @@ impl SqpSettings {
         }
         if self.max_iterations == 0 {
             return bad("max_iterations", "0".into(), "an integer >= 1");
+        }
+        if !(self.parallel_min_step_ms.is_finite() && self.parallel_min_step_ms >= 0.0) {
+            return bad(
+                "parallel_min_step_ms",
+                self.parallel_min_step_ms.to_string(),
+                "a finite number >= 0",
+            );
         }
         if !(self.armijo.is_finite() && self.armijo > 0.0 && self.armijo < 0.5) {
             return bad("armijo", self.armijo.to_string(), "a number in (0, 0.5)");

@@ -7,7 +7,7 @@ use crate::linalg::Mat;
 use crate::ocp::OcpStructure;
 
 pub struct SqpWorkspace {
-    pub qp: Box<dyn QpSolver>,
+    pub qp: Box<dyn QpSolver + Send>,
     /// The dense block of the QP Hessian.
     pub h_dense: Mat,
     /// Whether the QP is lifted (its level term then lives on the level variables).
@@ -41,7 +41,7 @@ impl SqpWorkspace {
         };
         let lifted = settings.qp.formulation != QpFormulation::Condensed && dense.is_none();
         let step_form = dense.is_some();
-        let qp: Box<dyn QpSolver> = match dense {
+        let qp: Box<dyn QpSolver + Send> = match dense {
             Some(ipm) => Box::new(ipm),
             None if lifted => Box::new(ClarabelQp::lifted(
                 structure.input_hessian_pattern(),
