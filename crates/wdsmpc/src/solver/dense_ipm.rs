@@ -238,7 +238,8 @@ impl DenseIpm {
     }
 
     /// One Newton direction for the complementarity target `rc` (`s∘λ` minus the centring
-    /// and corrector terms): returns `(Δx, Δs, Δλ)`.
+    /// and corrector terms): returns `(Δx, Δs, Δλ)`. With `refine = Some((H, h_diag))` the
+    /// solve gets one step of iterative refinement.
     #[allow(clippy::too_many_arguments)]
     fn direction(
         &self,
@@ -248,6 +249,7 @@ impl DenseIpm {
         rd: &[f64],
         rp: &[f64],
         rc: &[f64],
+        refine: Option<(&Mat, &[f64])>,
     ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         let m = self.rows.n_rows;
         // r = −r_d − Aᵀ(W r_p − S⁻¹ r_c)
@@ -255,9 +257,21 @@ impl DenseIpm {
         let mut r: Vec<f64> = rd.iter().map(|v| -v).collect();
         let neg_t: Vec<f64> = t.iter().map(|v| -v).collect();
         self.at_mul_add(&neg_t, &mut r);
-        let dx = self.newton_solve(w, d, &r);
+        let mut dx = self.newton_solve(w, d, &r);
         let mut adx = vec![0.0; m];
         self.a_mul(&dx, &mut adx);
+        if let Some((h_dense, h_diag)) = refine {
+            // One step of iterative refinement on (H + AᵀWA) Δx = r, whose Cholesky factor
+            // loses accuracy once some weights λ/s are huge.
+            let mut mdx = vec![0.0; dx.len()];
+            self.h_mul(h_dense, h_diag, &dx, &mut mdx);
+            let wadx: Vec<f64> = (0..m).map(|i| w[i] * adx[i]).collect();
+            self.at_mul_add(&wadx, &mut mdx);
+            let residual: Vec<f64> = r.iter().zip(&mdx).map(|(r, m)| r - m).collect();
+            let correction = self.newton_solve(w, d, &residual);
+            linalg::axpy(1.0, &correction, &mut dx);
+            self.a_mul(&dx, &mut adx);
+        }
         let ds: Vec<f64> = (0..m).map(|i| -rp[i] - adx[i]).collect();
         let dl: Vec<f64> = (0..m)
             .map(|i| w[i] * (rp[i] + adx[i]) - rc[i] / s[i])
@@ -339,6 +353,11 @@ impl DenseIpm {
         let b_scale = 1.0 + linalg::norm_inf(b);
         let mut hx = vec![0.0; n];
         let max_iterations = self.settings.max_iterations.min(OWN_MAX_ITERATIONS);
+        // Iterative refinement of the Newton solves starts once the dual residual grows from one
+        // iteration to the next (the factor has lost accuracy; seen on rare QPs, where the gap
+        // then collapses while the dual residual stalls); until then the solves are plain.
+        let mut refining = false;
+        let mut last_rd = f64::INFINITY;
         for iteration in 0..max_iterations {
             // Residuals.
             self.h_mul(h_dense, h_diag, &x, &mut hx);
@@ -355,6 +374,9 @@ impl DenseIpm {
             let rp: Vec<f64> = (0..m).map(|i| ax[i] + s[i] - b[i]).collect();
             let gap = linalg::dot(&s, &lam);
             let mu = gap / m.max(1) as f64;
+            let rd_norm = linalg::norm_inf(&rd);
+            refining |= rd_norm > 2.0 * last_rd;
+            last_rd = rd_norm;
             if linalg::norm_inf(&rd) <= tol * d_scale
                 && linalg::norm_inf(&rp) <= tol * b_scale
                 && gap <= tol * d_scale
@@ -378,7 +400,8 @@ impl DenseIpm {
                 return failed("Newton matrix not positive definite".into(), iteration);
             };
             let rc_aff: Vec<f64> = s.iter().zip(&lam).map(|(s, l)| s * l).collect();
-            let (_, ds_a, dl_a) = self.direction(&w, &d, &s, &rd, &rp, &rc_aff);
+            let refine = refining.then_some((h_dense, h_diag));
+            let (_, ds_a, dl_a) = self.direction(&w, &d, &s, &rd, &rp, &rc_aff, refine);
             let alpha_aff = max_step(&s, &ds_a).min(max_step(&lam, &dl_a));
             let mu_aff = (0..m)
                 .map(|i| (s[i] + alpha_aff * ds_a[i]) * (lam[i] + alpha_aff * dl_a[i]))
@@ -389,7 +412,7 @@ impl DenseIpm {
             let rc: Vec<f64> = (0..m)
                 .map(|i| s[i] * lam[i] + ds_a[i] * dl_a[i] - sigma * mu)
                 .collect();
-            let (dx, ds, dl) = self.direction(&w, &d, &s, &rd, &rp, &rc);
+            let (dx, ds, dl) = self.direction(&w, &d, &s, &rd, &rp, &rc, refine);
             let alpha = (STEP_TO_BOUNDARY * max_step(&s, &ds).min(max_step(&lam, &dl))).min(1.0);
             linalg::axpy(alpha, &dx, &mut x);
             linalg::axpy(alpha, &ds, &mut s);
