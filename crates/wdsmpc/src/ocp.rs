@@ -32,6 +32,53 @@ pub struct OcpPump {
     pub hi: f64,
 }
 
+impl OcpPump {
+    /// The pumps of `network`, in input order.
+    pub fn of_network(network: &Network) -> Vec<OcpPump> {
+        network
+            .actuators
+            .iter()
+            .enumerate()
+            .filter_map(|(i, a)| {
+                a.pump_curve().map(|c| OcpPump {
+                    input: i,
+                    curve: c.clone(),
+                    lo: a.flow_min_m3h,
+                    hi: a.flow_max_m3h,
+                })
+            })
+            .collect()
+    }
+}
+
+/// Adds as much of the pumps' negative curvature `negative` to the positive definite `h` as
+/// keeps it positive definite (with a margin of `1e-9 (1 + |h_ii|)` on the diagonal): all of it,
+/// else ½, ¼, ⅛ of it, else none. The convexification rule of both OCP forms.
+pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat) {
+    let n = h.rows();
+    let margin = |h: &Mat, i: usize| 1e-9 * (1.0 + h[(i, i)].abs());
+    let mut theta = 1.0;
+    let mut trial = h.clone();
+    for _ in 0..4 {
+        for i in 0..n {
+            for k in 0..n {
+                trial[(i, k)] = h[(i, k)] + theta * negative[(i, k)];
+            }
+        }
+        for i in 0..n {
+            trial[(i, i)] -= margin(h, i);
+        }
+        if linalg::is_positive_definite(&trial) {
+            for i in 0..n {
+                trial[(i, i)] += margin(h, i);
+            }
+            std::mem::swap(h, &mut trial);
+            return;
+        }
+        theta *= 0.5;
+    }
+}
+
 /// What a constraint row bounds.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum RowKind {
@@ -180,6 +227,33 @@ pub struct KktResiduals {
 }
 
 impl KktResiduals {
+    /// The residuals at gradient `g`, `Aᵀy`, row residuals `r = A x − b` and multipliers `y`,
+    /// of which the first `n_equalities` rows are equalities (free multipliers, `|r|` counts).
+    pub fn of(
+        g: &[f64],
+        aty: &[f64],
+        r: &[f64],
+        y: &[f64],
+        n_equalities: usize,
+        b: &[f64],
+    ) -> Self {
+        let gscale = 1.0 + linalg::norm_inf(g);
+        let stat: Vec<f64> = g.iter().zip(aty).map(|(a, b)| a + b).collect();
+        let mut primal = linalg::norm_inf(&r[..n_equalities]);
+        let (mut comp, mut dual): (f64, f64) = (0.0, 0.0);
+        for i in n_equalities..r.len() {
+            primal = primal.max(r[i]);
+            comp = comp.max((y[i] * r[i]).abs());
+            dual = dual.max(-y[i]);
+        }
+        KktResiduals {
+            stationarity: linalg::norm_inf(&stat) / gscale,
+            primal: primal.max(0.0) / (1.0 + linalg::norm_inf(b)),
+            complementarity: comp / gscale,
+            dual: dual.max(0.0) / gscale,
+        }
+    }
+
     pub fn max(&self) -> f64 {
         self.stationarity
             .max(self.primal)
@@ -247,19 +321,7 @@ impl OcpStructure {
             }
         }
 
-        let pumps = network
-            .actuators
-            .iter()
-            .enumerate()
-            .filter_map(|(i, a)| {
-                a.pump_curve().map(|c| OcpPump {
-                    input: i,
-                    curve: c.clone(),
-                    lo: a.flow_min_m3h,
-                    hi: a.flow_max_m3h,
-                })
-            })
-            .collect();
+        let pumps = OcpPump::of_network(network);
 
         let tanks = &network.tanks;
         let mut structure = OcpStructure {
@@ -755,27 +817,7 @@ impl OcpInstance {
             h_dense[(i, i)] += regularization;
         }
         if any_negative {
-            let mut theta = 1.0;
-            let mut trial = h_dense.clone();
-            for _ in 0..4 {
-                for i in 0..s.n_z {
-                    for k in 0..s.n_z {
-                        trial[(i, k)] = h_dense[(i, k)] + theta * negative[(i, k)];
-                    }
-                }
-                // Keep a margin so the QP stays well conditioned.
-                for i in 0..s.n_z {
-                    trial[(i, i)] -= 1e-9 * (1.0 + h_dense[(i, i)].abs());
-                }
-                if linalg::is_positive_definite(&trial) {
-                    for i in 0..s.n_z {
-                        trial[(i, i)] += 1e-9 * (1.0 + h_dense[(i, i)].abs());
-                    }
-                    std::mem::swap(h_dense, &mut trial);
-                    break;
-                }
-                theta *= 0.5;
-            }
+            add_negative_curvature(h_dense, &negative);
         }
         vec![2.0 * s.slack.quadratic; s.n_w - s.n_z]
     }
@@ -794,25 +836,9 @@ impl OcpInstance {
 
     pub fn kkt_residuals(&self, s: &OcpStructure, w: &[f64], y: &[f64]) -> KktResiduals {
         let g = self.gradient(s, w);
-        let gscale = 1.0 + linalg::norm_inf(&g);
-        let aty = s.constraints.tmul(y);
-        let stat: Vec<f64> = g.iter().zip(&aty).map(|(a, b)| a + b).collect();
         let aw = s.constraints.mul(w);
-        let mut primal: f64 = 0.0;
-        let mut comp: f64 = 0.0;
-        let mut dual: f64 = 0.0;
-        for i in 0..aw.len() {
-            let gap = self.b[i] - aw[i];
-            primal = primal.max(-gap);
-            comp = comp.max((y[i] * gap).abs());
-            dual = dual.max(-y[i]);
-        }
-        KktResiduals {
-            stationarity: linalg::norm_inf(&stat) / gscale,
-            primal: primal.max(0.0) / (1.0 + linalg::norm_inf(&self.b)),
-            complementarity: comp / gscale,
-            dual: dual.max(0.0) / gscale,
-        }
+        let r: Vec<f64> = aw.iter().zip(&self.b).map(|(a, b)| a - b).collect();
+        KktResiduals::of(&g, &s.constraints.tmul(y), &r, y, 0, &self.b)
     }
 
     /// The decision vector for reduced inputs `z`, with each slack at its optimal value for those

@@ -33,7 +33,7 @@ use crate::linalg::{self, Mat};
 use crate::model::{JunctionBalance, TankDynamics};
 use crate::mpc::{SlackPenalty, Weights};
 use crate::network::Network;
-use crate::ocp::{KktResiduals, ObjectiveParts, OcpData, OcpPump};
+use crate::ocp::{add_negative_curvature, KktResiduals, ObjectiveParts, OcpData, OcpPump};
 use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome};
 use crate::solver::settings::{QpSettings, SqpSettings};
 use crate::solver::sqp::{max_step_of, SqpProblem};
@@ -145,19 +145,7 @@ impl StagewiseStructure {
                 .iter_mut()
                 .for_each(|v| *v *= 2.0 * weights.smoothness);
         }
-        let pumps: Vec<OcpPump> = network
-            .actuators
-            .iter()
-            .enumerate()
-            .filter_map(|(i, a)| {
-                a.pump_curve().map(|c| OcpPump {
-                    input: i,
-                    curve: c.clone(),
-                    lo: a.flow_min_m3h,
-                    hi: a.flow_max_m3h,
-                })
-            })
-            .collect();
+        let pumps = OcpPump::of_network(network);
         let mut pump_of_input = vec![None; nu];
         for (k, p) in pumps.iter().enumerate() {
             pump_of_input[p.input] = Some(k);
@@ -599,24 +587,7 @@ impl StagewiseInstance {
                 }
             }
             if any_negative {
-                let mut theta = 1.0;
-                let mut trial = ws.block.clone();
-                for _ in 0..4 {
-                    for i in 0..nb {
-                        for k in 0..nb {
-                            trial[(i, k)] = ws.block[(i, k)] + theta * negative[(i, k)];
-                        }
-                        trial[(i, i)] -= 1e-9 * (1.0 + ws.block[(i, i)].abs());
-                    }
-                    if linalg::is_positive_definite(&trial) {
-                        for i in 0..nb {
-                            trial[(i, i)] += 1e-9 * (1.0 + ws.block[(i, i)].abs());
-                        }
-                        std::mem::swap(&mut ws.block, &mut trial);
-                        break;
-                    }
-                    theta *= 0.5;
-                }
+                add_negative_curvature(&mut ws.block, &negative);
             }
             write(&mut ws.p_values, &ws.block, p.input, &s.pump_pattern);
         }
@@ -653,23 +624,8 @@ impl StagewiseInstance {
     /// stationarity and primal residuals (their multipliers are free).
     pub fn kkt_residuals(&self, s: &StagewiseStructure, x: &[f64], y: &[f64]) -> KktResiduals {
         let g = self.gradient(s, x);
-        let gscale = 1.0 + linalg::norm_inf(&g);
-        let aty = s.constraints.tmul(y);
-        let stat: Vec<f64> = g.iter().zip(&aty).map(|(a, b)| a + b).collect();
         let r = self.residuals(s, x);
-        let mut primal = linalg::norm_inf(&r[..s.n_equalities]);
-        let (mut comp, mut dual): (f64, f64) = (0.0, 0.0);
-        for i in s.n_equalities..r.len() {
-            primal = primal.max(r[i]);
-            comp = comp.max((y[i] * r[i]).abs());
-            dual = dual.max(-y[i]);
-        }
-        KktResiduals {
-            stationarity: linalg::norm_inf(&stat) / gscale,
-            primal: primal.max(0.0) / (1.0 + linalg::norm_inf(&self.b)),
-            complementarity: comp / gscale,
-            dual: dual.max(0.0) / gscale,
-        }
+        KktResiduals::of(&g, &s.constraints.tmul(y), &r, y, s.n_equalities, &self.b)
     }
 }
 
