@@ -824,21 +824,7 @@ impl OcpInstance {
 
     /// `max(A w − b)₊`, the largest constraint violation.
     pub fn violation(&self, s: &OcpStructure, w: &[f64]) -> f64 {
-        let aw = s.constraints.mul(w);
-        aw.iter().zip(&self.b).fold(0.0, |m, (a, b)| m.max(a - b))
-    }
-
-    /// `Σ (A w − b)₊`, the ℓ1 constraint violation of the merit function.
-    pub fn violation_l1(&self, s: &OcpStructure, w: &[f64]) -> f64 {
-        let aw = s.constraints.mul(w);
-        aw.iter().zip(&self.b).map(|(a, b)| (a - b).max(0.0)).sum()
-    }
-
-    pub fn kkt_residuals(&self, s: &OcpStructure, w: &[f64], y: &[f64]) -> KktResiduals {
-        let g = self.gradient(s, w);
-        let aw = s.constraints.mul(w);
-        let r: Vec<f64> = aw.iter().zip(&self.b).map(|(a, b)| a - b).collect();
-        KktResiduals::of(&g, &s.constraints.tmul(y), &r, y, 0, &self.b)
+        s.constraints.violation(w, &self.b, 0)
     }
 
     /// The decision vector for reduced inputs `z`, with each slack at its optimal value for those

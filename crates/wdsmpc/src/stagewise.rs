@@ -33,10 +33,10 @@ use crate::linalg::{self, Mat};
 use crate::model::{JunctionBalance, TankDynamics};
 use crate::mpc::{SlackPenalty, Weights};
 use crate::network::Network;
-use crate::ocp::{add_negative_curvature, KktResiduals, ObjectiveParts, OcpData, OcpPump};
+use crate::ocp::{add_negative_curvature, ObjectiveParts, OcpData, OcpPump};
 use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome};
 use crate::solver::settings::{QpSettings, SqpSettings};
-use crate::solver::sqp::{max_step_of, SqpProblem};
+use crate::solver::sqp::SqpProblem;
 
 /// What a constraint row of the stage-wise OCP says (its right-hand side depends on it).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -600,33 +600,6 @@ impl StagewiseInstance {
             };
         }
     }
-
-    /// `A x − b`, row by row.
-    fn residuals(&self, s: &StagewiseStructure, x: &[f64]) -> Vec<f64> {
-        let mut r = s.constraints.mul(x);
-        r.iter_mut().zip(&self.b).for_each(|(r, b)| *r -= b);
-        r
-    }
-
-    pub fn violation(&self, s: &StagewiseStructure, x: &[f64]) -> f64 {
-        let r = self.residuals(s, x);
-        let eq = linalg::norm_inf(&r[..s.n_equalities]);
-        r[s.n_equalities..].iter().fold(eq, |m, v| m.max(*v))
-    }
-
-    pub fn violation_l1(&self, s: &StagewiseStructure, x: &[f64]) -> f64 {
-        let r = self.residuals(s, x);
-        let eq: f64 = r[..s.n_equalities].iter().map(|v| v.abs()).sum();
-        eq + r[s.n_equalities..].iter().map(|v| v.max(0.0)).sum::<f64>()
-    }
-
-    /// Scaled KKT residuals as in [`crate::ocp::KktResiduals`]; the equality rows count in the
-    /// stationarity and primal residuals (their multipliers are free).
-    pub fn kkt_residuals(&self, s: &StagewiseStructure, x: &[f64], y: &[f64]) -> KktResiduals {
-        let g = self.gradient(s, x);
-        let r = self.residuals(s, x);
-        KktResiduals::of(&g, &s.constraints.tmul(y), &r, y, s.n_equalities, &self.b)
-    }
 }
 
 /// The stage-wise OCP of one horizon with its QP backend, for [`crate::solver::sqp`].
@@ -637,8 +610,8 @@ pub struct StagewiseSqp<'a> {
 }
 
 impl SqpProblem for StagewiseSqp<'_> {
-    fn n_rows(&self) -> usize {
-        self.s.constraints.n_rows()
+    fn rows(&self) -> (&Constraints, &[f64], usize) {
+        (&self.s.constraints, &self.inst.b, self.s.n_equalities)
     }
     fn objective_parts(&self, x: &[f64]) -> ObjectiveParts {
         self.inst.objective_parts(self.s, x)
@@ -646,24 +619,8 @@ impl SqpProblem for StagewiseSqp<'_> {
     fn gradient(&self, x: &[f64]) -> Vec<f64> {
         self.inst.gradient(self.s, x)
     }
-    fn violation(&self, x: &[f64]) -> f64 {
-        self.inst.violation(self.s, x)
-    }
-    fn violation_l1(&self, x: &[f64]) -> f64 {
-        self.inst.violation_l1(self.s, x)
-    }
-    fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals {
-        self.inst.kkt_residuals(self.s, x, y)
-    }
     fn extrapolates(&self) -> bool {
         true
-    }
-    fn max_step(&self, x: &[f64], d: &[f64]) -> f64 {
-        let ne = self.s.n_equalities;
-        let r = self.inst.residuals(self.s, x);
-        let ad = self.s.constraints.mul(d);
-        let rows = r[ne..].iter().copied().zip(ad[ne..].iter().copied());
-        max_step_of(rows, linalg::norm_inf(&self.inst.b))
     }
     /// The QP in `x` itself, `min ½ xᵀBx + (g − B x_k)ᵀx s.t. the rows`, as Clarabel takes it
     /// best; returns the step `x − x_k`.

@@ -96,6 +96,27 @@ impl Constraints {
         out
     }
 
+    /// `A x − b`, row by row.
+    pub fn residuals(&self, x: &[f64], b: &[f64]) -> Vec<f64> {
+        let mut r = self.mul(x);
+        r.iter_mut().zip(b).for_each(|(r, b)| *r -= b);
+        r
+    }
+
+    /// The largest violation of `A x = b` (the first `n_eq` rows) and `A x ≤ b` (the rest).
+    pub fn violation(&self, x: &[f64], b: &[f64], n_eq: usize) -> f64 {
+        let r = self.residuals(x, b);
+        let eq = linalg::norm_inf(&r[..n_eq]);
+        r[n_eq..].iter().fold(eq, |m, v| m.max(*v))
+    }
+
+    /// The ℓ1 violation of the same rows: `Σ |r|` over the equalities, `Σ r₊` over the rest.
+    pub fn violation_l1(&self, x: &[f64], b: &[f64], n_eq: usize) -> f64 {
+        let r = self.residuals(x, b);
+        let eq: f64 = r[..n_eq].iter().map(|v| v.abs()).sum();
+        eq + r[n_eq..].iter().map(|v| v.max(0.0)).sum::<f64>()
+    }
+
     /// `Aᵀ y`.
     pub fn tmul(&self, y: &[f64]) -> Vec<f64> {
         (0..self.a.n)

@@ -13,7 +13,7 @@
 use std::time::Instant;
 
 use super::info::{SqpInfo, StartReport};
-use super::qp::QpOutcome;
+use super::qp::{Constraints, QpOutcome};
 use super::result::{SqpResult, SqpStatus};
 use super::settings::{SqpSettings, StartPoint};
 use super::workspace::SqpWorkspace;
@@ -21,22 +21,42 @@ use crate::linalg;
 use crate::ocp::{KktResiduals, ObjectiveParts, OcpInstance, OcpStructure};
 use crate::solver::qp::QpStatus;
 
-/// What the SQP iteration needs of a problem `min f(x) s.t. linear constraints`, with one
-/// multiplier per constraint row.
+/// What the SQP iteration needs of a problem `min f(x)` over linear rows `A x = b` (the first
+/// rows) and `A x ≤ b` (the rest), with one multiplier per row. Violations, KKT residuals and the
+/// feasible step follow from the rows alone.
 pub trait SqpProblem {
-    fn n_rows(&self) -> usize;
+    /// `(A, b, number of leading equality rows)`.
+    fn rows(&self) -> (&Constraints, &[f64], usize);
     fn objective_parts(&self, x: &[f64]) -> ObjectiveParts;
     fn objective(&self, x: &[f64]) -> f64 {
         self.objective_parts(x).total()
     }
     fn gradient(&self, x: &[f64]) -> Vec<f64>;
+    fn n_rows(&self) -> usize {
+        self.rows().0.n_rows()
+    }
     /// The largest constraint violation.
-    fn violation(&self, x: &[f64]) -> f64;
+    fn violation(&self, x: &[f64]) -> f64 {
+        let (a, b, n_eq) = self.rows();
+        a.violation(x, b, n_eq)
+    }
     /// The ℓ1 constraint violation of the merit function.
-    fn violation_l1(&self, x: &[f64]) -> f64;
-    fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals;
+    fn violation_l1(&self, x: &[f64]) -> f64 {
+        let (a, b, n_eq) = self.rows();
+        a.violation_l1(x, b, n_eq)
+    }
+    fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals {
+        let (a, b, n_eq) = self.rows();
+        let r = a.residuals(x, b);
+        KktResiduals::of(&self.gradient(x), &a.tmul(y), &r, y, n_eq, b)
+    }
     /// The largest step `α ≥ 1` along `d` from `x` that stays feasible (see [`max_step_of`]).
-    fn max_step(&self, x: &[f64], d: &[f64]) -> f64;
+    fn max_step(&self, x: &[f64], d: &[f64]) -> f64 {
+        let (a, b, n_eq) = self.rows();
+        let (r, ad) = (a.residuals(x, b), a.mul(d));
+        let rows = r[n_eq..].iter().copied().zip(ad[n_eq..].iter().copied());
+        max_step_of(rows, linalg::norm_inf(b))
+    }
     /// Whether the line search may go beyond the full step (`extrapolate`, below) and the stop test
     /// may use the QP's multipliers after a short step (with `SqpSettings::extrapolation`).
     /// Yes for the stage-wise form, meant for large networks where the SQP otherwise converges
@@ -58,31 +78,14 @@ pub struct CondensedSqp<'a> {
 }
 
 impl SqpProblem for CondensedSqp<'_> {
-    fn n_rows(&self) -> usize {
-        self.s.constraints.n_rows()
+    fn rows(&self) -> (&Constraints, &[f64], usize) {
+        (&self.s.constraints, &self.inst.b, 0)
     }
     fn objective_parts(&self, x: &[f64]) -> ObjectiveParts {
         self.inst.objective_parts(self.s, x)
     }
     fn gradient(&self, x: &[f64]) -> Vec<f64> {
         self.inst.gradient(self.s, x)
-    }
-    fn violation(&self, x: &[f64]) -> f64 {
-        self.inst.violation(self.s, x)
-    }
-    fn violation_l1(&self, x: &[f64]) -> f64 {
-        self.inst.violation_l1(self.s, x)
-    }
-    fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals {
-        self.inst.kkt_residuals(self.s, x, y)
-    }
-    fn max_step(&self, w: &[f64], d: &[f64]) -> f64 {
-        let (aw, ad) = (self.s.constraints.mul(w), self.s.constraints.mul(d));
-        let rows = aw.into_iter().zip(&self.inst.b).zip(ad);
-        max_step_of(
-            rows.map(|((aw, b), ad)| (aw - b, ad)),
-            linalg::norm_inf(&self.inst.b),
-        )
     }
     fn qp_step(&mut self, w: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome {
         let (s, inst) = (self.s, self.inst);
