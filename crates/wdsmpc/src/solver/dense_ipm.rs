@@ -48,6 +48,11 @@ pub struct DenseIpm {
 /// Iterations of the own method before the QP is handed to Clarabel (it converges in 12 to 20).
 const OWN_MAX_ITERATIONS: u32 = 60;
 
+/// Least centring once the solves have lost accuracy (see `refining`): the gap then shrinks by
+/// at most this factor's complement per iteration, so that it does not collapse while the dual
+/// residual still has to fall.
+const SIGMA_FLOOR: f64 = 0.1;
+
 /// Fraction of the distance to the boundary taken by a step.
 const STEP_TO_BOUNDARY: f64 = 0.99;
 
@@ -407,7 +412,11 @@ impl DenseIpm {
                 .map(|i| (s[i] + alpha_aff * ds_a[i]) * (lam[i] + alpha_aff * dl_a[i]))
                 .sum::<f64>()
                 / m.max(1) as f64;
-            let sigma = (mu_aff / mu).clamp(0.0, 1.0).powi(3);
+            let sigma =
+                (mu_aff / mu)
+                    .clamp(0.0, 1.0)
+                    .powi(3)
+                    .max(if refining { SIGMA_FLOOR } else { 0.0 });
             // Corrector.
             let rc: Vec<f64> = (0..m)
                 .map(|i| s[i] * lam[i] + ds_a[i] * dl_a[i] - sigma * mu)
