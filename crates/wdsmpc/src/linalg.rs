@@ -147,6 +147,21 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
+/// `aᵀ b` summed in four interleaved partial sums, which lets the compiler vectorise it; the
+/// rounding differs from [`dot`]'s, so it is kept to the factorisations.
+fn dot_wide(a: &[f64], b: &[f64]) -> f64 {
+    let (a4, a_rest) = a.split_at(a.len() - a.len() % 4);
+    let (b4, b_rest) = b.split_at(a4.len());
+    let mut acc = [0.0; 4];
+    for (x, y) in a4.chunks_exact(4).zip(b4.chunks_exact(4)) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = a_rest.iter().zip(b_rest).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
 /// `y += a · x`.
 pub fn axpy(a: f64, x: &[f64], y: &mut [f64]) {
     for (yi, xi) in y.iter_mut().zip(x) {
@@ -303,10 +318,7 @@ pub fn is_positive_definite(a: &Mat) -> bool {
             let fj = first[j];
             let lj = &rows[j];
             let k0 = fi.max(fj);
-            let mut s = li[j - fi];
-            for k in k0..j {
-                s -= li[k - fi] * lj[k - fj];
-            }
+            let s = li[j - fi] - dot_wide(&li[k0 - fi..j - fi], &lj[k0 - fj..j - fj]);
             li[j - fi] = s / lj[j - fj];
         }
         let d = li[i - fi] - li[..i - fi].iter().map(|v| v * v).sum::<f64>();
@@ -343,22 +355,25 @@ pub fn kron(a: &Mat, b: &Mat) -> Mat {
 pub fn cholesky(a: &Mat) -> Option<Mat> {
     let n = a.rows();
     let mut l = Mat::zeros(n, n);
-    for j in 0..n {
-        let mut d = a[(j, j)];
-        for k in 0..j {
-            d -= l[(j, k)] * l[(j, k)];
-        }
-        if d <= 0.0 || !d.is_finite() {
-            return None;
-        }
-        let djj = d.sqrt();
-        l[(j, j)] = djj;
-        for i in j + 1..n {
-            let mut s = a[(i, j)];
-            for k in 0..j {
-                s -= l[(i, k)] * l[(j, k)];
+    // Row by row: L_ij = (a_ij − L_i,<j · L_j,<j) / L_jj, each a dot product of two rows.
+    for i in 0..n {
+        for j in 0..=i {
+            let (done, rest) = l.data.split_at_mut(i * n);
+            let li = &mut rest[..n];
+            let lj = if j == i {
+                &li[..j]
+            } else {
+                &done[j * n..j * n + j]
+            };
+            let s = a[(i, j)] - dot_wide(&li[..j], lj);
+            if j == i {
+                if s <= 0.0 || !s.is_finite() {
+                    return None;
+                }
+                li[i] = s.sqrt();
+            } else {
+                li[j] = s / done[j * n + j];
             }
-            l[(i, j)] = s / djj;
         }
     }
     Some(l)
@@ -381,6 +396,25 @@ pub fn cholesky_solve(l: &Mat, b: &[f64]) -> Vec<f64> {
         y[i] /= l[(i, i)];
     }
     y
+}
+
+/// Overwrites `x` with `L⁻¹ x` for the lower triangular `L` (its leading `x.len()` rows).
+pub fn forward_substitute(l: &Mat, x: &mut [f64]) {
+    for i in 0..x.len() {
+        let s = dot_wide(&l.row(i)[..i], &x[..i]);
+        x[i] = (x[i] - s) / l[(i, i)];
+    }
+}
+
+/// Overwrites `x` with `L⁻ᵀ x` for the lower triangular `L` (its leading `x.len()` rows).
+pub fn back_substitute_transposed(l: &Mat, x: &mut [f64]) {
+    for i in (0..x.len()).rev() {
+        x[i] /= l[(i, i)];
+        let xi = x[i];
+        for (k, xk) in x[..i].iter_mut().enumerate() {
+            *xk -= l[(i, k)] * xi;
+        }
+    }
 }
 
 #[cfg(test)]

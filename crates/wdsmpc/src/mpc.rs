@@ -385,8 +385,16 @@ impl Mpc {
         };
         if usable {
             self.last_plan_v = Some(self.map().expand(&z, &data.v_prev));
+            // The plan meets the bounds up to the solver's rounding (an actuator at a bound
+            // can come out a few 1e-13 beyond it); the command itself is kept inside.
+            let common = self.common();
+            let input = plan.inputs[0]
+                .iter()
+                .zip(common.input_lo.iter().zip(common.input_hi))
+                .map(|(u, (lo, hi))| u.clamp(*lo, *hi))
+                .collect();
             return MpcStep {
-                input: plan.inputs[0].clone(),
+                input,
                 outcome: StepOutcome {
                     sqp_status: result.status,
                     fallback: false,

@@ -1,6 +1,6 @@
 //! Property tests: from random measured levels, previous inputs and hours, every strategy's plan
 //! meets the junction balance to 1e-9 at every step of the horizon, respects every hard bound,
-//! and its first input is what the controller applies.
+//! and its first input (kept inside the bounds against rounding) is what the controller applies.
 
 use proptest::prelude::*;
 use wdsmpc::model::JunctionBalance;
@@ -35,7 +35,11 @@ proptest! {
         let balance = JunctionBalance::new(net);
         prop_assert!(balance.residual(&step.input, &demands[0]) <= 1e-9);
         if !step.outcome.fallback {
-            prop_assert_eq!(&step.input, &step.plan.inputs[0]);
+            // The applied input is the plan's first, kept inside the bounds against rounding.
+            for ((&u, &p), a) in step.input.iter().zip(&step.plan.inputs[0]).zip(&net.actuators) {
+                prop_assert_eq!(u, p.clamp(a.flow_min_m3h, a.flow_max_m3h));
+                prop_assert!((u - p).abs() <= 1e-9, "{} applied {} planned {}", a.id, u, p);
+            }
             for (j, u) in step.plan.inputs.iter().enumerate() {
                 prop_assert!(balance.residual(u, &demands[j]) <= 1e-9, "balance at step {}", j);
                 for (a, &q) in net.actuators.iter().zip(u) {

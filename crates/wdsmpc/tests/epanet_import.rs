@@ -350,7 +350,13 @@ fn a_short_closed_loop_runs_on_every_network() {
             for (a, &u) in problem.network.actuators.iter().zip(&rec.inputs) {
                 assert!(u >= a.flow_min_m3h - 1e-6 && u <= a.flow_max_m3h + 1e-6);
             }
-            assert!(rec.energy_cost_eur.is_finite() && rec.energy_cost_eur >= 0.0);
+            assert!(
+                rec.energy_cost_eur.is_finite() && rec.energy_cost_eur >= 0.0,
+                "{name} step {}: energy cost {} inputs {:?}",
+                rec.step,
+                rec.energy_cost_eur,
+                rec.inputs
+            );
         }
     }
 }

@@ -23,11 +23,47 @@ use crate::ocp::RowGroups;
 
 /// Where a slack appears: its member row (group, sign) and its bound row.
 #[derive(Clone, Copy, Debug)]
-struct SlackRows {
-    group: usize,
-    member_row: usize,
-    sign: f64,
-    bound_row: usize,
+pub(crate) struct SlackRows {
+    pub group: usize,
+    pub member_row: usize,
+    pub sign: f64,
+    pub bound_row: usize,
+}
+
+/// The rows of each of the `n_xi` slacks. Fails when a slack is not in exactly one group row
+/// and one bound row.
+pub(crate) fn slack_rows(rows: &RowGroups, n_xi: usize) -> Result<Vec<SlackRows>, String> {
+    let mut member: Vec<Option<(usize, usize, f64)>> = vec![None; n_xi];
+    for (g, group) in rows.groups.iter().enumerate() {
+        for m in &group.members {
+            if let Some(k) = m.slack {
+                if k >= n_xi || member[k].is_some() {
+                    return Err(format!("slack {k} is in more than one group row"));
+                }
+                member[k] = Some((g, m.row, m.sign));
+            }
+        }
+    }
+    let mut bound: Vec<Option<usize>> = vec![None; n_xi];
+    for &(row, k) in &rows.slack_bounds {
+        if k >= n_xi || bound[k].is_some() {
+            return Err(format!("slack {k} has more than one bound row"));
+        }
+        bound[k] = Some(row);
+    }
+    let mut slacks = Vec::with_capacity(n_xi);
+    for k in 0..n_xi {
+        match (member[k], bound[k]) {
+            (Some((group, member_row, sign)), Some(bound_row)) => slacks.push(SlackRows {
+                group,
+                member_row,
+                sign,
+                bound_row,
+            }),
+            _ => return Err(format!("slack {k} needs one group row and one bound row")),
+        }
+    }
+    Ok(slacks)
 }
 
 pub struct DenseIpm {
@@ -66,36 +102,7 @@ impl DenseIpm {
         constraints: Constraints,
         settings: QpSettings,
     ) -> Result<Self, String> {
-        let mut member: Vec<Option<(usize, usize, f64)>> = vec![None; n_xi];
-        for (g, group) in rows.groups.iter().enumerate() {
-            for m in &group.members {
-                if let Some(k) = m.slack {
-                    if k >= n_xi || member[k].is_some() {
-                        return Err(format!("slack {k} is in more than one group row"));
-                    }
-                    member[k] = Some((g, m.row, m.sign));
-                }
-            }
-        }
-        let mut bound: Vec<Option<usize>> = vec![None; n_xi];
-        for &(row, k) in &rows.slack_bounds {
-            if k >= n_xi || bound[k].is_some() {
-                return Err(format!("slack {k} has more than one bound row"));
-            }
-            bound[k] = Some(row);
-        }
-        let mut slacks = Vec::with_capacity(n_xi);
-        for k in 0..n_xi {
-            match (member[k], bound[k]) {
-                (Some((group, member_row, sign)), Some(bound_row)) => slacks.push(SlackRows {
-                    group,
-                    member_row,
-                    sign,
-                    bound_row,
-                }),
-                _ => return Err(format!("slack {k} needs one group row and one bound row")),
-            }
-        }
+        let slacks = slack_rows(&rows, n_xi)?;
         Ok(DenseIpm {
             n_z,
             n_xi,

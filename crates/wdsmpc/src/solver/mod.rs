@@ -5,6 +5,7 @@
 //! [`result`] (status and solution), [`sqp`] (the iteration itself) and [`qp`] (the subproblem
 //! and the Clarabel backend).
 
+pub mod active_set;
 pub mod dense_ipm;
 pub mod info;
 pub mod qp;

@@ -34,16 +34,18 @@ pub enum QpBackend {
     /// wdsmpc's own interior-point method on the condensed QP ([`super::dense_ipm`]): a
     /// Schur complement over the slacks and a dense factorisation on the blocked inputs.
     Dense,
-    /// `dense` when the blocked inputs are few (at most [`AUTO_DENSE_MAX_Z`]), else `clarabel`.
+    /// wdsmpc's own active-set method on the condensed QP ([`super::active_set`]), started at
+    /// the SQP's current point; the dense interior-point method takes the QPs it cannot start.
+    #[serde(rename = "active-set")]
+    ActiveSet,
+    /// `active-set` on the condensed OCP up to [`AUTO_CONDENSED_MAX_Z`] blocked inputs, else
+    /// `clarabel` on the stage-wise OCP (see [`QpFormulation::Auto`]).
     #[default]
     Auto,
 }
 
-/// Largest number of blocked inputs for which `auto` picks the dense backend.
-pub const AUTO_DENSE_MAX_Z: usize = 48;
-
 /// Largest number of blocked inputs for which `formulation = "auto"` keeps the condensed OCP
-/// (with Clarabel on the lifted QP above [`AUTO_DENSE_MAX_Z`]); beyond, the stage-wise one.
+/// (solved by the active-set backend); beyond, the stage-wise one.
 pub const AUTO_CONDENSED_MAX_Z: usize = 96;
 
 /// How the QP subproblem is handed to the backend. Both forms have the same solution.
@@ -61,9 +63,9 @@ pub enum QpFormulation {
     /// rows; no dense matrix of the horizon's size is formed. For large networks and long
     /// horizons; Clarabel only.
     Stagewise,
-    /// The condensed OCP up to [`AUTO_CONDENSED_MAX_Z`] blocked inputs (the dense backend up to
-    /// [`AUTO_DENSE_MAX_Z`], then Clarabel on the lifted QP), else the stage-wise one; with
-    /// `backend = "clarabel"` always the stage-wise one, with `"dense"` never.
+    /// The condensed OCP up to [`AUTO_CONDENSED_MAX_Z`] blocked inputs, else the stage-wise
+    /// one; with `backend = "clarabel"` always the stage-wise one, with `"dense"` or
+    /// `"active-set"` never.
     #[default]
     Auto,
 }
@@ -76,7 +78,7 @@ impl QpFormulation {
             QpFormulation::Stagewise => true,
             QpFormulation::Condensed | QpFormulation::Lifted => false,
             QpFormulation::Auto => match settings.backend {
-                QpBackend::Dense => false,
+                QpBackend::Dense | QpBackend::ActiveSet => false,
                 QpBackend::Auto => n_z > AUTO_CONDENSED_MAX_Z,
                 QpBackend::Clarabel => true,
             },
@@ -215,11 +217,17 @@ impl SqpSettings {
         if self.qp.max_iterations == 0 {
             return bad("qp.max_iterations", "0".into(), "an integer >= 1");
         }
-        if self.qp.formulation == QpFormulation::Stagewise && self.qp.backend == QpBackend::Dense {
+        let condensed_only = match self.qp.backend {
+            QpBackend::Dense => Some("dense"),
+            QpBackend::ActiveSet => Some("active-set"),
+            QpBackend::Clarabel | QpBackend::Auto => None,
+        };
+        if let (QpFormulation::Stagewise, Some(name)) = (self.qp.formulation, condensed_only) {
             return bad(
                 "qp.backend",
-                "\"dense\" with qp.formulation = \"stagewise\"".into(),
-                "\"clarabel\" or \"auto\" (the dense backend solves the condensed QP only)",
+                format!("\"{name}\" with qp.formulation = \"stagewise\""),
+                "\"clarabel\" or \"auto\" (the dense and active-set backends solve the \
+                 condensed QP only)",
             );
         }
         Ok(())

@@ -169,6 +169,15 @@ pub fn solve_from(
             }
         }
         let Some((next, _)) = accepted else {
+            // A step too short for the merit to tell apart from rounding: the current point is
+            // a KKT point of the QP, and the QP's multipliers may already certify it.
+            let kkt_qp = p.kkt_residuals(&w, &qp.y);
+            if kkt_qp.max() <= settings.kkt_tolerance {
+                kkt = kkt_qp;
+                y.clone_from(&qp.y);
+                status = SqpStatus::Converged;
+                break;
+            }
             status = SqpStatus::LineSearchFailed;
             info.message = Some(format!(
                 "no sufficient decrease after {} halvings (directional derivative {slope:.3e})",

@@ -1,8 +1,9 @@
 //! What is allocated once per problem structure and reused at every SQP iteration and MPC step.
 
+use super::active_set::ActiveSetQp;
 use super::dense_ipm::DenseIpm;
 use super::qp::{ClarabelQp, QpSolver};
-use super::settings::{QpBackend, QpFormulation, SqpSettings, AUTO_DENSE_MAX_Z};
+use super::settings::{QpBackend, QpFormulation, SqpSettings, AUTO_CONDENSED_MAX_Z};
 use crate::linalg::Mat;
 use crate::ocp::OcpStructure;
 
@@ -20,29 +21,47 @@ pub struct SqpWorkspace {
 
 impl SqpWorkspace {
     pub fn new(structure: &OcpStructure, settings: &SqpSettings) -> Self {
+        // `auto`: our active-set method on the condensed QP, unless the lifted form is asked for
+        // (only Clarabel solves it) or the blocked inputs are many.
         let backend = match settings.qp.backend {
-            QpBackend::Auto if structure.n_z <= AUTO_DENSE_MAX_Z => QpBackend::Dense,
+            QpBackend::Auto
+                if settings.qp.formulation != QpFormulation::Lifted
+                    && structure.n_z <= AUTO_CONDENSED_MAX_Z =>
+            {
+                QpBackend::ActiveSet
+            }
             QpBackend::Auto => QpBackend::Clarabel,
             chosen => chosen,
         };
         // `DenseIpm::new` only fails when a slack is not in exactly one group row and one bound
         // row, which `OcpStructure::row_groups` never produces (tests/qp_backends.rs checks the
         // groups against `A`); Clarabel takes the QP should that ever change.
-        let dense = match backend {
+        let (n_z, n_xi) = (structure.n_z, structure.n_w - structure.n_z);
+        let dense: Option<Box<dyn QpSolver + Send>> = match backend {
             QpBackend::Dense => DenseIpm::new(
-                structure.n_z,
-                structure.n_w - structure.n_z,
+                n_z,
+                n_xi,
                 structure.row_groups(),
                 structure.constraints.clone(),
                 settings.qp.clone(),
             )
-            .ok(),
+            .ok()
+            .map(|ipm| Box::new(ipm) as Box<dyn QpSolver + Send>),
+            QpBackend::ActiveSet => ActiveSetQp::new(
+                n_z,
+                n_xi,
+                structure.row_groups(),
+                structure.constraints.clone(),
+                settings.qp.clone(),
+            )
+            .ok()
+            .map(|qp| Box::new(qp) as Box<dyn QpSolver + Send>),
             _ => None,
         };
         let lifted = settings.qp.formulation != QpFormulation::Condensed && dense.is_none();
         let step_form = dense.is_some();
         let qp: Box<dyn QpSolver + Send> = match dense {
-            Some(ipm) => Box::new(ipm),
+            Some(dense) => dense,
             None if lifted => Box::new(ClarabelQp::lifted(
                 structure.input_hessian_pattern(),
                 structure.n_w,

@@ -1,0 +1,797 @@
+//! wdsmpc's active-set QP solver for the condensed subproblem (`backend = "active-set"`).
+//!
+//! The QP and its rows are those of [`super::dense_ipm`], taken in the step form, so `x = 0` is
+//! the SQP's current point. When that point is feasible (every SQP iterate after a start's
+//! first is), a primal active-set method starts there, with the rows active at it as its first
+//! working set. Consecutive subproblems of one SQP solve differ little, so the method typically
+//! changes a few rows and stops; its solution is exact up to rounding.
+//!
+//! The slacks are not variables of the method. A slack `ξ` with band row `σ aᵀz − ξ ≤ b_r` and
+//! bound row `−ξ ≤ b_s` is in one of three states, with `β = b_r − b_s` (the band's margin at
+//! the current point) and `c = q_ξ − h_ξ b_s` (the penalty's slope at zero slack):
+//!
+//! - `Off`: on its bound, the band row inactive; `σ aᵀz ≤ β` is an inequality in `z`.
+//! - `On`: equal to the band excess (band row active, bound inactive); its penalty becomes a
+//!   quadratic in `z` (the term `h_ξ a aᵀ` in the Hessian) and `σ aᵀz ≥ β` an inequality.
+//! - `Kink`: both rows active; the equality `σ aᵀz = β`, whose multiplier must lie in `[0, c]`.
+//!
+//! So the method works in `z` alone, on the Hessian `K = H_z + Σ_On h_ξ a aᵀ` (Cholesky factor
+//! `L`) and the working rows `C`: with `V = L⁻¹ Cᵀ` it keeps the Cholesky factor of
+//! `S = VᵀV`, extended by one row when a row joins and re-triangularised by Givens rotations
+//! when one leaves. `K` only changes when a slack enters or leaves `On`, which is rare.
+//!
+//! A hard row violated at the current point (a start's first subproblem may violate the level
+//! bounds) gets the same treatment as a slack with a linear penalty `M` far above any multiplier
+//! of the problem (an exact penalty), starting `On`; once the method ends with every such row
+//! `Off` or `Kink`, the solution is that of the QP itself.
+//!
+//! The QP goes to the interior-point method instead when a violated hard row is still violated
+//! at the end (the QP may be infeasible, or `M` too small), a slope `c` is negative (then a slack
+//! could rest strictly inside both rows, a state the method does not have), or the method meets
+//! a degenerate working set or its iteration limit.
+
+use super::dense_ipm::{slack_rows, DenseIpm, SlackRows};
+use super::qp::{Constraints, QpOutcome, QpSolver, QpStatus};
+use super::settings::QpSettings;
+use crate::linalg::{self, Mat};
+use crate::ocp::RowGroups;
+
+/// Where a soft row stands (see the module documentation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum SlackState {
+    Off,
+    On,
+    Kink,
+}
+
+/// A row of the working set: `sign · a_groupᵀ z = rhs`. The right-hand side is the row's
+/// value when it joined (its bound up to rounding, or up to the activity tolerance for the
+/// first working set), so that steps stay exactly on it and on rows identical to it.
+#[derive(Clone, Copy, Debug)]
+struct WorkingRow {
+    group: usize,
+    sign: f64,
+    rhs: f64,
+    member: Member,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Member {
+    /// A row without slack (actuator or physical level bound).
+    Hard { row: usize },
+    /// The row of a soft row in the `Kink` state.
+    Kink { soft: usize },
+}
+
+/// The inequality that stops a step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Blocking {
+    Hard {
+        group: usize,
+        row: usize,
+        sign: f64,
+    },
+    /// An `Off` soft row becomes active.
+    Band {
+        soft: usize,
+    },
+    /// An `On` soft row's excess reaches zero.
+    Bound {
+        soft: usize,
+    },
+}
+
+/// Why the method hands a QP to the interior-point method.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Handover {
+    /// A hard row violated at the current point is still violated at the end.
+    Infeasible,
+    /// More hard rows are violated at the current point than the elastic limit allows.
+    TooManyViolations,
+    NegativeSlope,
+    Degenerate,
+    NotPositiveDefinite,
+    IterationLimit,
+}
+
+/// Counts of how the QPs of one solver were solved.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ActiveSetStats {
+    /// By the active-set method.
+    pub solved: usize,
+    /// By the active-set method, from a current point that violated some hard rows.
+    pub from_infeasible_point: usize,
+    /// By the interior-point method, because the current point violated more hard rows than
+    /// the elastic limit.
+    pub far_from_feasible: usize,
+    /// By the interior-point method for another reason (see [`Handover`]).
+    pub handed_over: usize,
+}
+
+/// Rows active at the current point within this distance join the first working set.
+const ACTIVE_TOLERANCE: f64 = 1e-9;
+/// A hard row violated by more than this at the current point becomes soft (elastic).
+const FEASIBILITY_TOLERANCE: f64 = 1e-9;
+/// The penalty `M` of an elastic row, relative to `1 + ‖q‖∞`.
+const ELASTIC_PENALTY: f64 = 1e6;
+/// Most hard rows the current point may violate for the method to start there. Each violated
+/// row costs a few iterations to bring back; with many (a hold start over a horizon that drains
+/// a tank) the interior-point method is faster: on the reference network a limit of 2 gave the
+/// lowest step times of 0, 2, 8 and unlimited (`wdsmpc bench`).
+pub const ELASTIC_LIMIT: usize = 2;
+/// A joining row is taken as dependent on the working set when the part of `L⁻¹c` outside
+/// the span of `V` has a squared norm below this fraction of its own.
+const DEPENDENCE_TOLERANCE: f64 = 1e-12;
+/// Multipliers are accepted down to this fraction of their largest magnitude below zero.
+const DUAL_TOLERANCE: f64 = 1e-10;
+
+pub struct ActiveSetQp {
+    n_z: usize,
+    n_xi: usize,
+    rows: RowGroups,
+    slacks: Vec<SlackRows>,
+    /// The rows without slack: `(group, row, sign)`.
+    hard: Vec<(usize, usize, f64)>,
+    /// `‖a_g‖₁` per group, the scale of the ratio test's threshold.
+    norm1: Vec<f64>,
+    fallback: DenseIpm,
+    stats: ActiveSetStats,
+    /// Most hard rows the current point may violate for the method to start there.
+    elastic_limit: usize,
+}
+
+impl ActiveSetQp {
+    /// A solver for QPs with `n_z` dense variables, `n_xi` slacks and rows `rows` (in the step
+    /// form; see the module documentation). Fails when a slack is not in exactly one group row
+    /// and one bound row.
+    pub fn new(
+        n_z: usize,
+        n_xi: usize,
+        rows: RowGroups,
+        constraints: Constraints,
+        settings: QpSettings,
+    ) -> Result<Self, String> {
+        let slacks = slack_rows(&rows, n_xi)?;
+        let mut hard = Vec::new();
+        for (g, group) in rows.groups.iter().enumerate() {
+            for m in group.members.iter().filter(|m| m.slack.is_none()) {
+                hard.push((g, m.row, m.sign));
+            }
+        }
+        let norm1 = rows
+            .groups
+            .iter()
+            .map(|g| g.a.iter().map(|(_, v)| v.abs()).sum())
+            .collect();
+        let fallback = DenseIpm::new(n_z, n_xi, rows.clone(), constraints, settings)?;
+        Ok(ActiveSetQp {
+            n_z,
+            n_xi,
+            rows,
+            slacks,
+            hard,
+            norm1,
+            fallback,
+            stats: ActiveSetStats::default(),
+            elastic_limit: ELASTIC_LIMIT,
+        })
+    }
+
+    /// The same solver with another elastic limit (default [`ELASTIC_LIMIT`]).
+    pub fn with_elastic_limit(mut self, limit: usize) -> Self {
+        self.elastic_limit = limit;
+        self
+    }
+
+    /// How the QPs so far were solved.
+    pub fn stats(&self) -> ActiveSetStats {
+        self.stats
+    }
+
+    /// The active-set method alone: the solution and whether the current point violated hard
+    /// rows, or why it handed over.
+    pub fn solve_active_set(
+        &self,
+        h_dense: &Mat,
+        h_diag: &[f64],
+        q: &[f64],
+        b: &[f64],
+    ) -> Result<(QpOutcome, bool), Handover> {
+        let mut method = Method::start(self, h_dense, h_diag, q, b)?;
+        let iterations = method.run()?;
+        let elastic = method.soft.len() > self.n_xi;
+        Ok((method.outcome(iterations)?, elastic))
+    }
+}
+
+impl QpSolver for ActiveSetQp {
+    fn solve(&mut self, h_dense: &Mat, h_diag: &[f64], q: &[f64], b: &[f64]) -> QpOutcome {
+        match self.solve_active_set(h_dense, h_diag, q, b) {
+            Ok((out, elastic)) => {
+                self.stats.solved += 1;
+                self.stats.from_infeasible_point += usize::from(elastic);
+                out
+            }
+            Err(reason) => {
+                let mut out = self.fallback.solve(h_dense, h_diag, q, b);
+                if reason == Handover::TooManyViolations {
+                    self.stats.far_from_feasible += 1;
+                } else {
+                    // Counted as a rescue in the SQP's report: the method itself failed.
+                    self.stats.handed_over += 1;
+                    out.rescued = true;
+                }
+                out
+            }
+        }
+    }
+}
+
+/// A row with a penalised excess `ξ = σ aᵀz − β ≥ 0`: `½ h ξ² + c ξ`.
+#[derive(Clone, Copy, Debug)]
+struct SoftRow {
+    group: usize,
+    sign: f64,
+    /// The row itself (a band row, or the hard row made elastic) and the slack's bound row
+    /// (`None` for an elastic row).
+    row: usize,
+    bound_row: Option<usize>,
+    margin: f64,
+    slope: f64,
+    h: f64,
+}
+
+/// One run of the method on one QP.
+struct Method<'a> {
+    qp: &'a ActiveSetQp,
+    h_dense: &'a Mat,
+    q: &'a [f64],
+    b: &'a [f64],
+    /// The slacks (index `k` for slack `k`), then the elastic rows.
+    soft: Vec<SoftRow>,
+    state: Vec<SlackState>,
+    /// Whether each row is a hard row in the working set, or elastic.
+    in_working_set: Vec<bool>,
+    elastic: Vec<bool>,
+    working: Vec<WorkingRow>,
+    /// `L⁻¹ c_i` and `(L⁻¹ c_i)ᵀ L⁻¹ l` of each working row.
+    v: Vec<Vec<f64>>,
+    e: Vec<f64>,
+    /// Cholesky factor of `K`, `L⁻¹ l` (`l` the linear term of the objective in `z`) and the
+    /// Cholesky factor of `S` (its leading `working.len()` rows).
+    l: Mat,
+    y_l: Vec<f64>,
+    ls: Mat,
+    dz: Vec<f64>,
+    /// `a_gᵀ dz` per group.
+    t: Vec<f64>,
+    /// The working rows' multipliers at the last equality-constrained minimiser.
+    lambda: Vec<f64>,
+    /// Inequalities found to depend on the working set, left out of the ratio test until a
+    /// row leaves it.
+    ignored: Vec<Blocking>,
+    /// Whether the last step was a zero step: then ties in the ratio test go to the lowest row
+    /// index, and the first violated multiplier in working-set order leaves (Bland's rule).
+    lowest_index: bool,
+}
+
+impl<'a> Method<'a> {
+    fn start(
+        qp: &'a ActiveSetQp,
+        h_dense: &'a Mat,
+        h_diag: &'a [f64],
+        q: &'a [f64],
+        b: &'a [f64],
+    ) -> Result<Self, Handover> {
+        let n_z = qp.n_z;
+        let mut soft = Vec::with_capacity(qp.n_xi);
+        for (k, s) in qp.slacks.iter().enumerate() {
+            let c = q[n_z + k] - h_diag[k] * b[s.bound_row];
+            if c < -1e-12 * (1.0 + q[n_z + k].abs()) {
+                return Err(Handover::NegativeSlope);
+            }
+            soft.push(SoftRow {
+                group: s.group,
+                sign: s.sign,
+                row: s.member_row,
+                bound_row: Some(s.bound_row),
+                margin: b[s.member_row] - b[s.bound_row],
+                slope: c.max(0.0),
+                h: h_diag[k],
+            });
+        }
+        let violated = qp
+            .hard
+            .iter()
+            .filter(|&&(_, row, _)| b[row] < -FEASIBILITY_TOLERANCE)
+            .count();
+        if violated > qp.elastic_limit {
+            return Err(Handover::TooManyViolations);
+        }
+        let penalty = ELASTIC_PENALTY * (1.0 + linalg::norm_inf(q));
+        let mut elastic = vec![false; qp.rows.n_rows];
+        for &(group, row, sign) in &qp.hard {
+            if b[row] < -FEASIBILITY_TOLERANCE {
+                elastic[row] = true;
+                soft.push(SoftRow {
+                    group,
+                    sign,
+                    row,
+                    bound_row: None,
+                    margin: b[row],
+                    slope: penalty,
+                    h: 0.0,
+                });
+            }
+        }
+        let state = soft
+            .iter()
+            .map(|s| {
+                if s.margin > ACTIVE_TOLERANCE {
+                    SlackState::Off
+                } else if s.margin < -ACTIVE_TOLERANCE {
+                    SlackState::On
+                } else {
+                    SlackState::Kink
+                }
+            })
+            .collect();
+        let mut method = Method {
+            qp,
+            h_dense,
+            q,
+            b,
+            soft,
+            state,
+            in_working_set: vec![false; qp.rows.n_rows],
+            elastic,
+            working: Vec::new(),
+            v: Vec::new(),
+            e: Vec::new(),
+            l: Mat::zeros(n_z, n_z),
+            y_l: vec![0.0; n_z],
+            ls: Mat::zeros(n_z, n_z),
+            dz: vec![0.0; n_z],
+            t: vec![0.0; qp.rows.groups.len()],
+            lambda: Vec::new(),
+            ignored: Vec::new(),
+            lowest_index: false,
+        };
+        method.factor()?;
+        // The first working set: the rows active at the current point that are independent.
+        for k in 0..method.soft.len() {
+            if method.state[k] == SlackState::Kink && !method.push(method.kink_row(k)) {
+                method.state[k] = SlackState::Off;
+            }
+        }
+        for &(group, row, sign) in &qp.hard {
+            if b[row] <= ACTIVE_TOLERANCE && !method.elastic[row] {
+                method.push(WorkingRow {
+                    group,
+                    sign,
+                    rhs: 0.0,
+                    member: Member::Hard { row },
+                });
+            }
+        }
+        Ok(method)
+    }
+
+    /// Soft row `soft` as a working row, held at its current value (its margin `β` up to the
+    /// activity tolerance).
+    fn kink_row(&self, soft: usize) -> WorkingRow {
+        let s = &self.soft[soft];
+        WorkingRow {
+            group: s.group,
+            sign: s.sign,
+            rhs: s.sign * self.t[s.group],
+            member: Member::Kink { soft },
+        }
+    }
+
+    /// `σ a_g` as a dense vector in `z`.
+    fn dense_row(&self, group: usize, sign: f64) -> Vec<f64> {
+        let mut c = vec![0.0; self.qp.n_z];
+        for &(col, v) in &self.qp.rows.groups[group].a {
+            c[col] = sign * v;
+        }
+        c
+    }
+
+    /// Builds and factors `K` and `L⁻¹ l` for the current slack states, then rebuilds the
+    /// working set's factors on them.
+    fn factor(&mut self) -> Result<(), Handover> {
+        let qp = self.qp;
+        let mut k = self.h_dense.clone();
+        for (s, state) in self.soft.iter().zip(&self.state) {
+            if *state != SlackState::On || s.h == 0.0 {
+                continue;
+            }
+            let a = &qp.rows.groups[s.group].a;
+            for &(i, ai) in a {
+                let row = k.row_mut(i);
+                for &(j, aj) in a {
+                    row[j] += s.h * ai * aj;
+                }
+            }
+        }
+        self.l = linalg::cholesky(&k).ok_or(Handover::NotPositiveDefinite)?;
+        self.linear_term();
+        let rows = std::mem::take(&mut self.working);
+        self.v.clear();
+        self.e.clear();
+        for row in rows {
+            if self.push(row) {
+                continue;
+            }
+            // Independent before, dependent to rounding now: the others hold it in place.
+            match row.member {
+                Member::Hard { row: r } => {
+                    self.in_working_set[r] = false;
+                    self.ignored.push(Blocking::Hard {
+                        group: row.group,
+                        row: r,
+                        sign: row.sign,
+                    });
+                }
+                Member::Kink { soft } => {
+                    self.state[soft] = SlackState::Off;
+                    self.ignored.push(Blocking::Band { soft });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// `L⁻¹ l` for the current states, with `l = q_z + Σ_On (c − h β) σ a` the linear term of
+    /// the objective in `z` (from `½ h (σaᵀz − β)² + c (σaᵀz − β)`), and the working rows' `e`.
+    /// Built afresh, not updated: an elastic row's `c` is large, and adding and removing it
+    /// again would leave its rounding behind.
+    fn linear_term(&mut self) {
+        let n_z = self.qp.n_z;
+        let mut l_term = self.q[..n_z].to_vec();
+        for (s, state) in self.soft.iter().zip(&self.state) {
+            if *state == SlackState::On {
+                let c = (s.slope - s.h * s.margin) * s.sign;
+                for &(i, ai) in &self.qp.rows.groups[s.group].a {
+                    l_term[i] += c * ai;
+                }
+            }
+        }
+        linalg::forward_substitute(&self.l, &mut l_term);
+        self.y_l = l_term;
+        for (e, vi) in self.e.iter_mut().zip(&self.v) {
+            *e = linalg::dot(vi, &self.y_l);
+        }
+    }
+
+    /// Soft row `soft` entered or left `On`: its penalty's terms enter or leave `K` and `l`.
+    /// With no curvature (`h = 0`: elastic rows) only `l` changes.
+    fn on_changed(&mut self, soft: usize) -> Result<(), Handover> {
+        if self.soft[soft].h != 0.0 {
+            return self.factor();
+        }
+        self.linear_term();
+        Ok(())
+    }
+
+    /// Adds `row` to the working set unless it depends on the rows there; says whether it did.
+    fn push(&mut self, row: WorkingRow) -> bool {
+        let n = self.working.len();
+        if n == self.qp.n_z {
+            return false;
+        }
+        let mut v = self.dense_row(row.group, row.sign);
+        linalg::forward_substitute(&self.l, &mut v);
+        let mut r: Vec<f64> = self.v.iter().map(|vi| linalg::dot(vi, &v)).collect();
+        linalg::forward_substitute(&self.ls, &mut r);
+        let vv = linalg::dot(&v, &v);
+        let d2 = vv - linalg::dot(&r, &r);
+        // (A NaN counts as dependent.)
+        if d2.is_nan() || d2 <= DEPENDENCE_TOLERANCE * vv {
+            return false;
+        }
+        let ls_row = self.ls.row_mut(n);
+        ls_row[..n].copy_from_slice(&r);
+        ls_row[n] = d2.sqrt();
+        self.e.push(linalg::dot(&v, &self.y_l));
+        self.v.push(v);
+        if let Member::Hard { row } = row.member {
+            self.in_working_set[row] = true;
+        }
+        self.working.push(row);
+        true
+    }
+
+    /// Removes the `j`-th working row, re-triangularising the factor of `S` by Givens
+    /// rotations.
+    fn remove(&mut self, j: usize) {
+        let n = self.working.len();
+        let ls = &mut self.ls;
+        for i in j..n - 1 {
+            for c in 0..=i + 1 {
+                ls[(i, c)] = ls[(i + 1, c)];
+            }
+        }
+        for c in 0..n {
+            ls[(n - 1, c)] = 0.0;
+        }
+        // Rows j..n−1 now reach one column past the diagonal; rotate columns (k, k+1) away.
+        for k in j..n - 1 {
+            let (a, b) = (ls[(k, k)], ls[(k, k + 1)]);
+            let r = a.hypot(b);
+            if r == 0.0 {
+                continue;
+            }
+            let (c, s) = (a / r, b / r);
+            for i in k..n - 1 {
+                let (x, y) = (ls[(i, k)], ls[(i, k + 1)]);
+                ls[(i, k)] = c * x + s * y;
+                ls[(i, k + 1)] = -s * x + c * y;
+            }
+            ls[(k, k + 1)] = 0.0;
+        }
+        if let Member::Hard { row } = self.working[j].member {
+            self.in_working_set[row] = false;
+        }
+        self.working.remove(j);
+        self.v.remove(j);
+        self.e.remove(j);
+    }
+
+    /// The minimiser of the objective in `z` on the working rows as equalities, and their
+    /// multipliers: `S λ = −(e + rhs)`, `z* = −L⁻ᵀ (L⁻¹ l + V λ)`, with one step of iterative
+    /// refinement on the rows (`S` is the worse conditioned part of the solve).
+    fn equality_minimiser(&self) -> (Vec<f64>, Vec<f64>) {
+        let mut lambda: Vec<f64> = self
+            .working
+            .iter()
+            .zip(&self.e)
+            .map(|(row, e)| -(e + row.rhs))
+            .collect();
+        self.solve_s(&mut lambda);
+        let mut z = self.z_of(&lambda);
+        // z*(λ + δ) = z*(λ) − K⁻¹Cᵀδ, so C z*(λ + δ) = rhs for S δ = C z*(λ) − rhs.
+        let mut delta: Vec<f64> = self
+            .working
+            .iter()
+            .map(|row| row.sign * self.group_dot(row.group, &z) - row.rhs)
+            .collect();
+        self.solve_s(&mut delta);
+        let mut correction = vec![0.0; self.qp.n_z];
+        for (vi, di) in self.v.iter().zip(&delta) {
+            linalg::axpy(*di, vi, &mut correction);
+        }
+        linalg::back_substitute_transposed(&self.l, &mut correction);
+        linalg::axpy(-1.0, &correction, &mut z);
+        linalg::axpy(1.0, &delta, &mut lambda);
+        (z, lambda)
+    }
+
+    /// Overwrites `x` with `S⁻¹ x`.
+    fn solve_s(&self, x: &mut [f64]) {
+        linalg::forward_substitute(&self.ls, x);
+        linalg::back_substitute_transposed(&self.ls, x);
+    }
+
+    /// `−L⁻ᵀ (L⁻¹ l + V λ)`.
+    fn z_of(&self, lambda: &[f64]) -> Vec<f64> {
+        let mut z = self.y_l.clone();
+        for (vi, li) in self.v.iter().zip(lambda) {
+            linalg::axpy(*li, vi, &mut z);
+        }
+        linalg::back_substitute_transposed(&self.l, &mut z);
+        z.iter_mut().for_each(|v| *v = -*v);
+        z
+    }
+
+    /// `a_gᵀ x`.
+    fn group_dot(&self, group: usize, x: &[f64]) -> f64 {
+        self.qp.rows.groups[group]
+            .a
+            .iter()
+            .map(|&(c, v)| v * x[c])
+            .sum()
+    }
+
+    /// Iterates to the solution; returns the iteration count.
+    fn run(&mut self) -> Result<u32, Handover> {
+        let qp = self.qp;
+        let groups = &qp.rows.groups;
+        let max_iterations = 4 * (qp.n_z + groups.len()) + 20;
+        for iteration in 0..max_iterations {
+            let (z_star, lambda) = self.equality_minimiser();
+            let p: Vec<f64> = z_star.iter().zip(&self.dz).map(|(a, b)| a - b).collect();
+            // A step at rounding level is no step: go to the multipliers.
+            let p_norm = linalg::norm_inf(&p);
+            let negligible = p_norm <= 1e-13 * (1.0 + linalg::norm_inf(&self.dz));
+            let s: Vec<f64> = groups
+                .iter()
+                .map(|g| g.a.iter().map(|&(c, v)| v * p[c]).sum())
+                .collect();
+            // Ratio test over the inequalities not in the working set.
+            let threshold = |g: usize| 1e-12 * qp.norm1[g] * p_norm;
+            let mut alpha = 1.0;
+            let mut blocking: Option<(Blocking, usize)> = None;
+            let ignored = &self.ignored;
+            let lowest_index = self.lowest_index;
+            let mut consider = |rise: f64, room: f64, g: usize, candidate: Blocking, id: usize| {
+                if !negligible && rise > threshold(g) && !ignored.contains(&candidate) {
+                    let a = (room / rise).max(0.0);
+                    let tie = lowest_index
+                        && a <= alpha
+                        && blocking.is_some_and(|(_, best)| a == alpha && id < best);
+                    if a < alpha || tie {
+                        alpha = a;
+                        blocking = Some((candidate, id));
+                    }
+                }
+            };
+            for &(group, row, sign) in &qp.hard {
+                if !self.in_working_set[row] && !self.elastic[row] {
+                    let room = self.b[row] - sign * self.t[group];
+                    let candidate = Blocking::Hard { group, row, sign };
+                    consider(sign * s[group], room, group, candidate, row);
+                }
+            }
+            for (soft, (sr, state)) in self.soft.iter().zip(&self.state).enumerate() {
+                let (g, sign) = (sr.group, sr.sign);
+                let room = sr.margin - sign * self.t[g];
+                match state {
+                    SlackState::Off => {
+                        consider(sign * s[g], room, g, Blocking::Band { soft }, sr.row)
+                    }
+                    SlackState::On => {
+                        consider(-sign * s[g], -room, g, Blocking::Bound { soft }, sr.row)
+                    }
+                    SlackState::Kink => {}
+                }
+            }
+            if let Some((blocking, _)) = blocking {
+                // A zero step (a degenerate vertex) switches to the lowest-index rule until
+                // the method moves again: it keeps drops and additions from cycling among the
+                // rows that are tight together.
+                self.lowest_index = alpha == 0.0;
+                linalg::axpy(alpha, &p, &mut self.dz);
+                linalg::axpy(alpha, &s, &mut self.t);
+                let joined = match blocking {
+                    Blocking::Hard { group, row, sign } => self.push(WorkingRow {
+                        group,
+                        sign,
+                        rhs: sign * self.t[group],
+                        member: Member::Hard { row },
+                    }),
+                    Blocking::Band { soft } | Blocking::Bound { soft } => {
+                        let joined = self.push(self.kink_row(soft));
+                        if joined {
+                            let was_on = self.state[soft] == SlackState::On;
+                            self.state[soft] = SlackState::Kink;
+                            if was_on {
+                                self.on_changed(soft)?;
+                            }
+                        }
+                        joined
+                    }
+                };
+                if !joined {
+                    // The row depends on the working set (to rounding): it stays where the
+                    // working rows hold it, so it cannot block while they stay.
+                    self.ignored.push(blocking);
+                }
+                continue;
+            }
+            self.dz = z_star;
+            linalg::axpy(1.0, &s, &mut self.t);
+            // At the minimiser on the working set: is every multiplier of the right sign?
+            let scale = lambda.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let tolerance = DUAL_TOLERANCE * (1.0 + scale);
+            let mut worst: Option<(usize, f64)> = None;
+            let id = |row: &WorkingRow| match row.member {
+                Member::Hard { row } => row,
+                Member::Kink { soft } => self.soft[soft].row,
+            };
+            for (i, (row, &li)) in self.working.iter().zip(&lambda).enumerate() {
+                let violation = match row.member {
+                    Member::Hard { .. } => -li,
+                    Member::Kink { soft } => (-li).max(li - self.soft[soft].slope),
+                };
+                let better = match worst {
+                    None => true,
+                    Some((j, _)) if self.lowest_index => id(row) < id(&self.working[j]),
+                    Some((_, w)) => violation > w,
+                };
+                if violation > tolerance && better {
+                    worst = Some((i, violation));
+                }
+            }
+            let Some((i, _)) = worst else {
+                self.lambda = lambda;
+                return Ok(iteration as u32 + 1);
+            };
+            self.ignored.clear();
+            match self.working[i].member {
+                Member::Hard { .. } => self.remove(i),
+                Member::Kink { soft } => {
+                    self.remove(i);
+                    if lambda[i] < 0.0 {
+                        self.state[soft] = SlackState::Off;
+                    } else {
+                        self.state[soft] = SlackState::On;
+                        self.on_changed(soft)?;
+                    }
+                }
+            }
+        }
+        Err(Handover::IterationLimit)
+    }
+
+    /// The step `[z; ξ]` and the multipliers of every row; fails when an elastic row is still
+    /// violated.
+    fn outcome(&self, iterations: u32) -> Result<QpOutcome, Handover> {
+        let qp = self.qp;
+        // Rows left out of the ratio test as dependent on the working set move only as far as
+        // they are not quite dependent; should one have left its bound, the QP goes elsewhere.
+        let violated = qp.hard.iter().any(|&(group, row, sign)| {
+            !self.elastic[row]
+                && sign * self.group_dot(group, &self.dz) - self.b[row] > FEASIBILITY_TOLERANCE
+        });
+        let off_state = self.soft.iter().zip(&self.state).any(|(s, state)| {
+            let excess = s.sign * self.group_dot(s.group, &self.dz) - s.margin;
+            match state {
+                SlackState::Off => excess > FEASIBILITY_TOLERANCE,
+                SlackState::On => excess < -FEASIBILITY_TOLERANCE,
+                SlackState::Kink => false,
+            }
+        });
+        if violated || off_state {
+            return Err(Handover::Degenerate);
+        }
+        let mut x = self.dz.clone();
+        x.resize(qp.n_z + qp.n_xi, 0.0);
+        let mut y = vec![0.0; qp.rows.n_rows];
+        for (row, &li) in self.working.iter().zip(&self.lambda) {
+            match row.member {
+                Member::Hard { row } => y[row] = li,
+                Member::Kink { soft } => {
+                    let s = &self.soft[soft];
+                    y[s.row] = li;
+                    if let Some(bound) = s.bound_row {
+                        y[bound] = s.slope - li;
+                    }
+                }
+            }
+        }
+        for (k, (s, state)) in self.soft.iter().zip(&self.state).enumerate() {
+            // The excess ξ = σ aᵀz − β, zero unless `On`.
+            let excess = match state {
+                SlackState::On => s.sign * self.group_dot(s.group, &self.dz) - s.margin,
+                SlackState::Off | SlackState::Kink => 0.0,
+            };
+            let Some(bound) = s.bound_row else {
+                if *state == SlackState::On {
+                    return Err(Handover::Infeasible);
+                }
+                continue;
+            };
+            // In the step form the slack moves from b_s to ξ.
+            x[qp.n_z + k] = excess - self.b[bound];
+            match state {
+                SlackState::Off => y[bound] = s.slope,
+                SlackState::On => y[s.row] = s.h * excess + s.slope,
+                SlackState::Kink => {}
+            }
+        }
+        let finite = x.iter().chain(&y).all(|v| v.is_finite());
+        Ok(QpOutcome {
+            status: if finite {
+                QpStatus::Solved
+            } else {
+                QpStatus::Failed("non-finite solution".into())
+            },
+            x,
+            y,
+            iterations,
+            rescued: false,
+        })
+    }
+}
