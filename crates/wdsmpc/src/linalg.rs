@@ -400,8 +400,14 @@ pub fn cholesky_solve(l: &Mat, b: &[f64]) -> Vec<f64> {
 
 /// Overwrites `x` with `L⁻¹ x` for the lower triangular `L` (its leading `x.len()` rows).
 pub fn forward_substitute(l: &Mat, x: &mut [f64]) {
-    for i in 0..x.len() {
-        let s = dot_wide(&l.row(i)[..i], &x[..i]);
+    forward_substitute_from(l, x, 0);
+}
+
+/// [`forward_substitute`] for an `x` whose entries before `first` are zero (they stay zero,
+/// and the work before them is skipped).
+pub fn forward_substitute_from(l: &Mat, x: &mut [f64], first: usize) {
+    for i in first..x.len() {
+        let s = dot_wide(&l.row(i)[first..i], &x[first..i]);
         x[i] = (x[i] - s) / l[(i, i)];
     }
 }

@@ -336,6 +336,15 @@ impl Mpc {
                         .iter()
                         .map(|(p, z)| (*p, inst.with_optimal_slacks(s, z))),
                 );
+                // Each start's first QP may begin at another start's point if its own is far
+                // from feasible (the hold start often drains a tank; the warm start rarely).
+                for (i, ws) in workspaces.iter_mut().enumerate().take(starts.len()) {
+                    ws.feasible_hint = starts
+                        .iter()
+                        .enumerate()
+                        .find(|(j, _)| *j != i)
+                        .map(|(_, (_, w))| w.clone());
+                }
                 let result = solve_starts(&starts, workspaces, threads, |(p, w0), ws| {
                     let mut problem = CondensedSqp { s, inst: &inst, ws };
                     solver::solve_from(&mut problem, w0, *p, &self.settings)

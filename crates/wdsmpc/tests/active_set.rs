@@ -251,6 +251,16 @@ proptest! {
         )
         .unwrap();
         let step = ipm.solve(&first.0, &first.1, &first.2, &first.3);
+        // Given a feasible point (the IPM's solution, as another start's point would be), the
+        // method starts there however far the hold start is from feasible.
+        let mut hinted = ActiveSetQp::new(
+            s.n_z, n_xi, s.row_groups(), s.constraints.clone(), QpSettings::default(),
+        )
+        .unwrap();
+        let out = hinted.solve_near(&first.0, &first.1, &first.2, &first.3, Some(&step.x));
+        prop_assert_eq!(hinted.stats().far_from_feasible, 0);
+        prop_assert_eq!(hinted.stats().handed_over, 0);
+        check_against_clarabel(s, &first, &out).map_err(|e| label("hinted first QP", e))?;
         let mut w = hold.clone();
         wdsmpc::linalg::axpy(1.0, &step.x, &mut w);
         let second = step_qp(s, &inst, &w);

@@ -134,10 +134,16 @@ pub struct ActiveSetQp {
     hard: Vec<(usize, usize, f64)>,
     /// `‖a_g‖₁` per group, the scale of the ratio test's threshold.
     norm1: Vec<f64>,
+    /// The first column of `a_g` per group (`L⁻¹ a_g` is zero before it).
+    first_column: Vec<usize>,
     fallback: DenseIpm,
     stats: ActiveSetStats,
     /// Most hard rows the current point may violate for the method to start there.
     elastic_limit: usize,
+    /// The rows of the last QP's final working set (within one SQP solve): the next QP starts
+    /// with those of them active at its current point. Rows tight there but not in it (weakly
+    /// active, or dependent on it) would only have to leave again.
+    previous: Option<Vec<bool>>,
 }
 
 impl ActiveSetQp {
@@ -163,6 +169,11 @@ impl ActiveSetQp {
             .iter()
             .map(|g| g.a.iter().map(|(_, v)| v.abs()).sum())
             .collect();
+        let first_column = rows
+            .groups
+            .iter()
+            .map(|g| g.a.iter().map(|&(c, _)| c).min().unwrap_or(n_z))
+            .collect();
         let fallback = DenseIpm::new(n_z, n_xi, rows.clone(), constraints, settings)?;
         Ok(ActiveSetQp {
             n_z,
@@ -171,9 +182,11 @@ impl ActiveSetQp {
             slacks,
             hard,
             norm1,
+            first_column,
             fallback,
             stats: ActiveSetStats::default(),
             elastic_limit: ELASTIC_LIMIT,
+            previous: None,
         })
     }
 
@@ -197,19 +210,61 @@ impl ActiveSetQp {
         q: &[f64],
         b: &[f64],
     ) -> Result<(QpOutcome, bool), Handover> {
-        let mut method = Method::start(self, h_dense, h_diag, q, b)?;
+        self.run(h_dense, h_diag, q, b, None, None)
+            .map(|(out, elastic, _)| (out, elastic))
+    }
+
+    /// The method from `z0` (the current point when `None`), with the first working set
+    /// `previous` allows (all rows active at the start when `None`); also returns the final
+    /// working set, by row.
+    fn run(
+        &self,
+        h_dense: &Mat,
+        h_diag: &[f64],
+        q: &[f64],
+        b: &[f64],
+        previous: Option<&[bool]>,
+        z0: Option<&[f64]>,
+    ) -> Result<(QpOutcome, bool, Vec<bool>), Handover> {
+        let mut method = Method::start(self, h_dense, h_diag, q, b, previous, z0)?;
         let iterations = method.run()?;
         let elastic = method.soft.len() > self.n_xi;
-        Ok((method.outcome(iterations)?, elastic))
+        let out = method.outcome(iterations)?;
+        Ok((out, elastic, method.working_rows()))
     }
 }
 
 impl QpSolver for ActiveSetQp {
+    /// A new SQP solve: the last QP's working set says nothing about its first QP.
+    fn begin(&mut self) {
+        self.previous = None;
+    }
+
     fn solve(&mut self, h_dense: &Mat, h_diag: &[f64], q: &[f64], b: &[f64]) -> QpOutcome {
-        match self.solve_active_set(h_dense, h_diag, q, b) {
-            Ok((out, elastic)) => {
+        self.solve_near(h_dense, h_diag, q, b, None)
+    }
+
+    /// From the current point, or from `x0` when the current point violates more hard rows
+    /// than the elastic limit (a start far from feasible, `x0` a feasible point such as
+    /// another start).
+    fn solve_near(
+        &mut self,
+        h_dense: &Mat,
+        h_diag: &[f64],
+        q: &[f64],
+        b: &[f64],
+        x0: Option<&[f64]>,
+    ) -> QpOutcome {
+        let previous = self.previous.take();
+        let mut result = self.run(h_dense, h_diag, q, b, previous.as_deref(), None);
+        if let (Err(Handover::TooManyViolations), Some(x0)) = (&result, x0) {
+            result = self.run(h_dense, h_diag, q, b, None, Some(x0));
+        }
+        match result {
+            Ok((out, elastic, working)) => {
+                self.previous = Some(working);
                 self.stats.solved += 1;
-                self.stats.from_infeasible_point += usize::from(elastic);
+                self.stats.from_infeasible_point += usize::from(elastic || x0.is_some());
                 out
             }
             Err(reason) => {
@@ -282,8 +337,20 @@ impl<'a> Method<'a> {
         h_diag: &'a [f64],
         q: &'a [f64],
         b: &'a [f64],
+        previous: Option<&[bool]>,
+        z0: Option<&[f64]>,
     ) -> Result<Self, Handover> {
         let n_z = qp.n_z;
+        // The starting point in z (the current point unless another is given) and each
+        // group's value there; a row's room is `b − σ t`.
+        let dz = z0.map_or_else(|| vec![0.0; n_z], |z| z[..n_z].to_vec());
+        let t: Vec<f64> = qp
+            .rows
+            .groups
+            .iter()
+            .map(|g| g.a.iter().map(|&(c, v)| v * dz[c]).sum())
+            .collect();
+        let room = |group: usize, row: usize, sign: f64| b[row] - sign * t[group];
         let mut soft = Vec::with_capacity(qp.n_xi);
         for (k, s) in qp.slacks.iter().enumerate() {
             let c = q[n_z + k] - h_diag[k] * b[s.bound_row];
@@ -303,7 +370,7 @@ impl<'a> Method<'a> {
         let violated = qp
             .hard
             .iter()
-            .filter(|&&(_, row, _)| b[row] < -FEASIBILITY_TOLERANCE)
+            .filter(|&&(g, row, sign)| room(g, row, sign) < -FEASIBILITY_TOLERANCE)
             .count();
         if violated > qp.elastic_limit {
             return Err(Handover::TooManyViolations);
@@ -311,7 +378,7 @@ impl<'a> Method<'a> {
         let penalty = ELASTIC_PENALTY * (1.0 + linalg::norm_inf(q));
         let mut elastic = vec![false; qp.rows.n_rows];
         for &(group, row, sign) in &qp.hard {
-            if b[row] < -FEASIBILITY_TOLERANCE {
+            if room(group, row, sign) < -FEASIBILITY_TOLERANCE {
                 elastic[row] = true;
                 soft.push(SoftRow {
                     group,
@@ -327,9 +394,10 @@ impl<'a> Method<'a> {
         let state = soft
             .iter()
             .map(|s| {
-                if s.margin > ACTIVE_TOLERANCE {
+                let below = s.margin - s.sign * t[s.group];
+                if below > ACTIVE_TOLERANCE {
                     SlackState::Off
-                } else if s.margin < -ACTIVE_TOLERANCE {
+                } else if below < -ACTIVE_TOLERANCE {
                     SlackState::On
                 } else {
                     SlackState::Kink
@@ -351,30 +419,47 @@ impl<'a> Method<'a> {
             l: Mat::zeros(n_z, n_z),
             y_l: vec![0.0; n_z],
             ls: Mat::zeros(n_z, n_z),
-            dz: vec![0.0; n_z],
-            t: vec![0.0; qp.rows.groups.len()],
+            dz,
+            t: t.clone(),
             lambda: Vec::new(),
             ignored: Vec::new(),
             lowest_index: false,
         };
         method.factor()?;
-        // The first working set: the rows active at the current point that are independent.
+        // The first working set: the rows active at the current point that are independent
+        // (and were in the last QP's final working set, when there is one).
+        let allowed = |row: usize| previous.is_none_or(|p| p[row]);
         for k in 0..method.soft.len() {
-            if method.state[k] == SlackState::Kink && !method.push(method.kink_row(k)) {
+            if method.state[k] == SlackState::Kink
+                && !(allowed(method.soft[k].row) && method.push(method.kink_row(k)))
+            {
                 method.state[k] = SlackState::Off;
             }
         }
         for &(group, row, sign) in &qp.hard {
-            if b[row] <= ACTIVE_TOLERANCE && !method.elastic[row] {
+            let active = room(group, row, sign) <= ACTIVE_TOLERANCE;
+            if active && !method.elastic[row] && allowed(row) {
                 method.push(WorkingRow {
                     group,
                     sign,
-                    rhs: 0.0,
+                    rhs: sign * method.t[group],
                     member: Member::Hard { row },
                 });
             }
         }
         Ok(method)
+    }
+
+    /// Which rows are in the working set.
+    fn working_rows(&self) -> Vec<bool> {
+        let mut rows = vec![false; self.qp.rows.n_rows];
+        for row in &self.working {
+            match row.member {
+                Member::Hard { row } => rows[row] = true,
+                Member::Kink { soft } => rows[self.soft[soft].row] = true,
+            }
+        }
+        rows
     }
 
     /// Soft row `soft` as a working row, held at its current value (its margin `β` up to the
@@ -482,7 +567,8 @@ impl<'a> Method<'a> {
             return false;
         }
         let mut v = self.dense_row(row.group, row.sign);
-        linalg::forward_substitute(&self.l, &mut v);
+        let first = self.qp.first_column[row.group];
+        linalg::forward_substitute_from(&self.l, &mut v, first);
         let mut r: Vec<f64> = self.v.iter().map(|vi| linalg::dot(vi, &v)).collect();
         linalg::forward_substitute(&self.ls, &mut r);
         let vv = linalg::dot(&v, &v);
@@ -506,31 +592,7 @@ impl<'a> Method<'a> {
     /// Removes the `j`-th working row, re-triangularising the factor of `S` by Givens
     /// rotations.
     fn remove(&mut self, j: usize) {
-        let n = self.working.len();
-        let ls = &mut self.ls;
-        for i in j..n - 1 {
-            for c in 0..=i + 1 {
-                ls[(i, c)] = ls[(i + 1, c)];
-            }
-        }
-        for c in 0..n {
-            ls[(n - 1, c)] = 0.0;
-        }
-        // Rows j..n−1 now reach one column past the diagonal; rotate columns (k, k+1) away.
-        for k in j..n - 1 {
-            let (a, b) = (ls[(k, k)], ls[(k, k + 1)]);
-            let r = a.hypot(b);
-            if r == 0.0 {
-                continue;
-            }
-            let (c, s) = (a / r, b / r);
-            for i in k..n - 1 {
-                let (x, y) = (ls[(i, k)], ls[(i, k + 1)]);
-                ls[(i, k)] = c * x + s * y;
-                ls[(i, k + 1)] = -s * x + c * y;
-            }
-            ls[(k, k + 1)] = 0.0;
-        }
+        delete_from_cholesky(&mut self.ls, self.working.len(), j);
         if let Member::Hard { row } = self.working[j].member {
             self.in_working_set[row] = false;
         }
@@ -793,5 +855,80 @@ impl<'a> Method<'a> {
             iterations,
             rescued: false,
         })
+    }
+}
+
+/// Given the Cholesky factor `L` of an `n × n` matrix `S` in the leading rows and columns of
+/// `ls`, overwrites it with the factor of `S` without row and column `j` (in `n − 1` rows):
+/// deleting row `j` of `L` leaves rows that reach one column past the diagonal, which
+/// rotations of the column pairs `(k, k + 1)` clear.
+fn delete_from_cholesky(ls: &mut Mat, n: usize, j: usize) {
+    for i in j..n - 1 {
+        for c in 0..=i + 1 {
+            ls[(i, c)] = ls[(i + 1, c)];
+        }
+    }
+    for c in 0..n {
+        ls[(n - 1, c)] = 0.0;
+    }
+    for k in j..n - 1 {
+        let (a, b) = (ls[(k, k)], ls[(k, k + 1)]);
+        let r = a.hypot(b);
+        if r == 0.0 {
+            continue;
+        }
+        let (c, s) = (a / r, b / r);
+        for i in k..n - 1 {
+            let (x, y) = (ls[(i, k)], ls[(i, k + 1)]);
+            ls[(i, k)] = c * x + s * y;
+            ls[(i, k + 1)] = -s * x + c * y;
+        }
+        ls[(k, k + 1)] = 0.0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn deleting_a_row_and_column_matches_the_factor_of_the_smaller_matrix() {
+        let n = 6;
+        // S = VᵀV + I for a fixed V: symmetric positive definite.
+        let mut s = Mat::identity(n);
+        for i in 0..n {
+            for k in 0..n {
+                let vi: Vec<f64> = (0..4)
+                    .map(|r| ((r * 7 + i * 3) as f64 * 0.37).sin())
+                    .collect();
+                let vk: Vec<f64> = (0..4)
+                    .map(|r| ((r * 7 + k * 3) as f64 * 0.37).sin())
+                    .collect();
+                s[(i, k)] += linalg::dot(&vi, &vk);
+            }
+        }
+        for j in 0..n {
+            let mut ls = linalg::cholesky(&s).unwrap();
+            delete_from_cholesky(&mut ls, n, j);
+            let keep: Vec<usize> = (0..n).filter(|&i| i != j).collect();
+            let mut smaller = Mat::zeros(n - 1, n - 1);
+            for (a, &i) in keep.iter().enumerate() {
+                for (b, &k) in keep.iter().enumerate() {
+                    smaller[(a, b)] = s[(i, k)];
+                }
+            }
+            let direct = linalg::cholesky(&smaller).unwrap();
+            for a in 0..n - 1 {
+                for b in 0..n {
+                    let want = if b < n - 1 { direct[(a, b)] } else { 0.0 };
+                    assert!(
+                        (ls[(a, b)] - want).abs() < 1e-12,
+                        "j = {j}: ({a}, {b}) {} against {want}",
+                        ls[(a, b)]
+                    );
+                }
+            }
+            assert!(ls.row(n - 1).iter().all(|v| *v == 0.0));
+        }
     }
 }

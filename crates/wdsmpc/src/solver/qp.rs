@@ -47,6 +47,22 @@ pub struct QpOutcome {
 pub trait QpSolver {
     /// Solves `min ½ xᵀ H x + qᵀ x s.t. A x ≤ b` with `H = blockdiag(h_dense, diag(h_diag))`.
     fn solve(&mut self, h_dense: &Mat, h_diag: &[f64], q: &[f64], b: &[f64]) -> QpOutcome;
+    /// Called when an SQP solve starts, before its first QP: a backend that carries something
+    /// from one QP to the next (a working set) drops it here.
+    fn begin(&mut self) {}
+    /// The same QP, with `x0` a point that meets `A x0 ≤ b` (when given) for a backend that
+    /// can start there; by default `x0` is not used.
+    fn solve_near(
+        &mut self,
+        h_dense: &Mat,
+        h_diag: &[f64],
+        q: &[f64],
+        b: &[f64],
+        x0: Option<&[f64]>,
+    ) -> QpOutcome {
+        let _ = x0;
+        self.solve(h_dense, h_diag, q, b)
+    }
 }
 
 /// The constraint matrix of a structure, in compressed sparse column form.

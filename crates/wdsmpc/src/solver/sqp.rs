@@ -68,6 +68,8 @@ pub trait SqpProblem {
     /// Builds the QP at `x` (gradient `g`) and solves it; the outcome's `x` is the step `d`
     /// and its `y` the QP's multipliers (one per row).
     fn qp_step(&mut self, x: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome;
+    /// Called before the first QP of a solve (see [`super::qp::QpSolver::begin`]).
+    fn begin(&mut self) {}
 }
 
 /// The condensed OCP ([`OcpStructure`], decision vector `w`) with its QP backend.
@@ -78,6 +80,9 @@ pub struct CondensedSqp<'a> {
 }
 
 impl SqpProblem for CondensedSqp<'_> {
+    fn begin(&mut self) {
+        self.ws.qp.begin();
+    }
     fn rows(&self) -> (&Constraints, &[f64], usize) {
         (&self.s.constraints, &self.inst.b, 0)
     }
@@ -97,7 +102,12 @@ impl SqpProblem for CondensedSqp<'_> {
             &mut self.ws.h_dense,
         );
         let (q, b) = qp_data(s, inst, w, g, &h_diag, self.ws);
-        let mut qp = self.ws.qp.solve(&self.ws.h_dense, &h_diag, &q, &b);
+        let hint = self.ws.feasible_hint.take().filter(|_| self.ws.step_form);
+        let x0: Option<Vec<f64>> = hint.map(|h| h.iter().zip(w).map(|(h, w)| h - w).collect());
+        let mut qp = self
+            .ws
+            .qp
+            .solve_near(&self.ws.h_dense, &h_diag, &q, &b, x0.as_deref());
         if !self.ws.step_form {
             qp.x.iter_mut().zip(w).for_each(|(x, w)| *x -= w);
         }
@@ -112,6 +122,7 @@ pub fn solve_from(
     start: StartPoint,
     settings: &SqpSettings,
 ) -> SqpResult {
+    p.begin();
     let mut w = w0.to_vec();
     let mut y = vec![0.0; p.n_rows()];
     let mut mu: f64 = 1.0;

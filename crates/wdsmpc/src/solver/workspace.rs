@@ -17,6 +17,10 @@ pub struct SqpWorkspace {
     /// its tolerances then act on the step. Clarabel takes it in `w`: in the step form it was
     /// seen to stop at reduced accuracy near the solution (tight-tolerance convex test).
     pub step_form: bool,
+    /// A point (in `w`) meeting the constraints, for the first QP of the next solve when its
+    /// starting point is far from feasible (see [`super::qp::QpSolver::solve_near`]): another
+    /// start's point. Taken by that QP.
+    pub feasible_hint: Option<Vec<f64>>,
 }
 
 impl SqpWorkspace {
@@ -80,6 +84,7 @@ impl SqpWorkspace {
             h_dense: Mat::zeros(structure.n_z, structure.n_z),
             lifted,
             step_form,
+            feasible_hint: None,
         }
     }
 }
