@@ -122,6 +122,11 @@ pub const ELASTIC_LIMIT: usize = 2;
 /// A joining row is taken as dependent on the working set when the part of `L⁻¹c` outside
 /// the span of `V` has a squared norm below this fraction of its own.
 const DEPENDENCE_TOLERANCE: f64 = 1e-12;
+/// The method hands over after this many iterations per variable (plus 50). An interior-point
+/// solve costs about 15 Newton steps of `groups · n_z²`, an active-set iteration about
+/// `groups · n_z`: past some 15 `n_z` iterations (long degenerate walks, seen on long horizons)
+/// the interior point is the cheaper way to finish.
+const ITERATION_LIMIT_PER_VARIABLE: usize = 15;
 /// Multipliers are accepted down to this fraction of their largest magnitude below zero.
 const DUAL_TOLERANCE: f64 = 1e-10;
 
@@ -660,7 +665,7 @@ impl<'a> Method<'a> {
     fn run(&mut self) -> Result<u32, Handover> {
         let qp = self.qp;
         let groups = &qp.rows.groups;
-        let max_iterations = 4 * (qp.n_z + groups.len()) + 20;
+        let max_iterations = ITERATION_LIMIT_PER_VARIABLE * qp.n_z + 50;
         for iteration in 0..max_iterations {
             let (z_star, lambda) = self.equality_minimiser();
             let p: Vec<f64> = z_star.iter().zip(&self.dz).map(|(a, b)| a - b).collect();

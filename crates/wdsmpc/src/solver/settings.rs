@@ -38,10 +38,37 @@ pub enum QpBackend {
     /// the SQP's current point; the dense interior-point method takes the QPs it cannot start.
     #[serde(rename = "active-set")]
     ActiveSet,
-    /// `active-set` on the condensed OCP up to [`AUTO_CONDENSED_MAX_Z`] blocked inputs, else
-    /// `clarabel` on the stage-wise OCP (see [`QpFormulation::Auto`]).
+    /// On the condensed OCP: `active-set` up to [`AUTO_CONDENSED_MAX_Z`] blocked inputs and
+    /// [`AUTO_ACTIVE_SET_MAX_ROWS`] rows, else `dense` up to [`AUTO_DENSE_MAX_Z`] blocked inputs,
+    /// else `clarabel` (see [`QpBackend::auto_for`]); beyond [`AUTO_CONDENSED_MAX_Z`], `clarabel`
+    /// on the stage-wise OCP (see [`QpFormulation::Auto`]).
     #[default]
     Auto,
+}
+
+/// Most constraint rows for which `auto` picks the active set. Its iterations grow with the
+/// rows that change state and cost about one pass over them each: on the reference network it
+/// beats the dense IPM at Np = 24 and 48 (480 and 960 rows: idib 0.79 and 2.7 ms per step
+/// against 3.3 and 4.9) and loses at Np = 96 (1920 rows: 44 ms against 12 ms).
+pub const AUTO_ACTIVE_SET_MAX_ROWS: usize = 1000;
+
+/// Most blocked inputs for which `auto` picks the dense IPM (when the active set is not picked).
+pub const AUTO_DENSE_MAX_Z: usize = 48;
+
+impl QpBackend {
+    /// The backend `auto` stands for on the condensed OCP of `n_z` blocked inputs and `n_rows`
+    /// rows, in `formulation` (`lifted` is Clarabel's alone).
+    pub fn auto_for(n_z: usize, n_rows: usize, formulation: QpFormulation) -> QpBackend {
+        if formulation == QpFormulation::Lifted {
+            QpBackend::Clarabel
+        } else if n_z <= AUTO_CONDENSED_MAX_Z && n_rows <= AUTO_ACTIVE_SET_MAX_ROWS {
+            QpBackend::ActiveSet
+        } else if n_z <= AUTO_DENSE_MAX_Z {
+            QpBackend::Dense
+        } else {
+            QpBackend::Clarabel
+        }
+    }
 }
 
 /// Largest number of blocked inputs for which `formulation = "auto"` keeps the condensed OCP
@@ -237,6 +264,22 @@ impl SqpSettings {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn auto_picks_the_backend_by_size() {
+        let auto = |n_z, rows| QpBackend::auto_for(n_z, rows, QpFormulation::Auto);
+        // The reference network at Np = 24: idib (18 blocked inputs) and none (72), 480 rows.
+        assert_eq!(auto(18, 480), QpBackend::ActiveSet);
+        assert_eq!(auto(72, 480), QpBackend::ActiveSet);
+        // Np = 96: too many rows for the active set.
+        assert_eq!(auto(18, 1920), QpBackend::Dense);
+        assert_eq!(auto(72, 1920), QpBackend::Clarabel);
+        assert_eq!(auto(AUTO_CONDENSED_MAX_Z + 1, 10), QpBackend::Clarabel);
+        assert_eq!(
+            QpBackend::auto_for(18, 480, QpFormulation::Lifted),
+            QpBackend::Clarabel
+        );
+    }
 
     #[test]
     fn auto_picks_the_formulation_by_backend_and_size() {

@@ -3,7 +3,7 @@
 use super::active_set::ActiveSetQp;
 use super::dense_ipm::DenseIpm;
 use super::qp::{ClarabelQp, QpSolver};
-use super::settings::{QpBackend, QpFormulation, SqpSettings, AUTO_CONDENSED_MAX_Z};
+use super::settings::{QpBackend, QpFormulation, SqpSettings};
 use crate::linalg::Mat;
 use crate::ocp::OcpStructure;
 
@@ -25,16 +25,12 @@ pub struct SqpWorkspace {
 
 impl SqpWorkspace {
     pub fn new(structure: &OcpStructure, settings: &SqpSettings) -> Self {
-        // `auto`: our active-set method on the condensed QP, unless the lifted form is asked for
-        // (only Clarabel solves it) or the blocked inputs are many.
         let backend = match settings.qp.backend {
-            QpBackend::Auto
-                if settings.qp.formulation != QpFormulation::Lifted
-                    && structure.n_z <= AUTO_CONDENSED_MAX_Z =>
-            {
-                QpBackend::ActiveSet
-            }
-            QpBackend::Auto => QpBackend::Clarabel,
+            QpBackend::Auto => QpBackend::auto_for(
+                structure.n_z,
+                structure.constraints.n_rows(),
+                settings.qp.formulation,
+            ),
             chosen => chosen,
         };
         // `DenseIpm::new` only fails when a slack is not in exactly one group row and one bound
