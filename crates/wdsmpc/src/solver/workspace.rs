@@ -37,25 +37,11 @@ impl SqpWorkspace {
         // row, which `OcpStructure::row_groups` never produces (tests/qp_backends.rs checks the
         // groups against `A`); Clarabel takes the QP should that ever change.
         let (n_z, n_xi) = (structure.n_z, structure.n_w - structure.n_z);
+        let rows = || structure.row_groups();
+        let (constraints, qp) = (structure.constraints.clone(), settings.qp.clone());
         let dense: Option<Box<dyn QpSolver + Send>> = match backend {
-            QpBackend::Dense => DenseIpm::new(
-                n_z,
-                n_xi,
-                structure.row_groups(),
-                structure.constraints.clone(),
-                settings.qp.clone(),
-            )
-            .ok()
-            .map(|ipm| Box::new(ipm) as Box<dyn QpSolver + Send>),
-            QpBackend::ActiveSet => ActiveSetQp::new(
-                n_z,
-                n_xi,
-                structure.row_groups(),
-                structure.constraints.clone(),
-                settings.qp.clone(),
-            )
-            .ok()
-            .map(|qp| Box::new(qp) as Box<dyn QpSolver + Send>),
+            QpBackend::Dense => boxed(DenseIpm::new(n_z, n_xi, rows(), constraints, qp)),
+            QpBackend::ActiveSet => boxed(ActiveSetQp::new(n_z, n_xi, rows(), constraints, qp)),
             _ => None,
         };
         let lifted = settings.qp.formulation != QpFormulation::Condensed && dense.is_none();
@@ -83,4 +69,10 @@ impl SqpWorkspace {
             feasible_hint: None,
         }
     }
+}
+
+fn boxed<T: QpSolver + Send + 'static>(
+    solver: Result<T, String>,
+) -> Option<Box<dyn QpSolver + Send>> {
+    solver.ok().map(|s| Box::new(s) as Box<dyn QpSolver + Send>)
 }
