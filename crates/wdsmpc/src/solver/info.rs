@@ -18,7 +18,7 @@ pub struct StartReport {
 pub struct SqpInfo {
     /// SQP iterations summed over all starts.
     pub iterations: usize,
-    /// QP (interior-point) iterations summed over all SQP iterations.
+    /// QP iterations (interior-point or active-set) summed over all SQP iterations.
     pub qp_iterations: usize,
     /// QPs the chosen backend failed on and a second one solved.
     pub qp_rescues: usize,
