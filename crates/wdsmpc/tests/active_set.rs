@@ -219,11 +219,11 @@ proptest! {
         let s = mpc.condensed().expect("condensed formulation");
         let inst = s.instance(data.clone());
         let n_xi = s.n_w - s.n_z;
-        let solver = ActiveSetQp::new(
-            s.n_z, n_xi, s.row_groups(), s.constraints.clone(), QpSettings::default(),
-        )
-        .unwrap()
-        .with_elastic_limit(usize::MAX);
+        let new_solver = || {
+            ActiveSetQp::new(s.n_z, n_xi, s.row_groups(), s.constraints.clone(), QpSettings::default())
+                .unwrap()
+        };
+        let solver = new_solver().with_elastic_limit(usize::MAX);
         let hold = common::hold_start(s, &inst, &data);
         let first = step_qp(s, &inst, &hold);
         // Unlimited elastic rows: when the method solves the QP its solution must be right;
@@ -232,10 +232,7 @@ proptest! {
             check_against_clarabel(s, &first, &out).map_err(|e| label("elastic", e))?;
         }
         // As the SQP uses it (elastic limit and interior-point fallback): always right.
-        let mut production = ActiveSetQp::new(
-            s.n_z, n_xi, s.row_groups(), s.constraints.clone(), QpSettings::default(),
-        )
-        .unwrap();
+        let mut production = new_solver();
         let out = production.solve(&first.0, &first.1, &first.2, &first.3);
         if !out.status.is_solved() {
             // The hold start can make the QP infeasible; then the reference says so too.
@@ -253,10 +250,7 @@ proptest! {
         let step = ipm.solve(&first.0, &first.1, &first.2, &first.3);
         // Given a feasible point (the IPM's solution, as another start's point would be), the
         // method starts there however far the hold start is from feasible.
-        let mut hinted = ActiveSetQp::new(
-            s.n_z, n_xi, s.row_groups(), s.constraints.clone(), QpSettings::default(),
-        )
-        .unwrap();
+        let mut hinted = new_solver();
         let out = hinted.solve_near(&first.0, &first.1, &first.2, &first.3, Some(&step.x));
         prop_assert_eq!(hinted.stats().far_from_feasible, 0);
         prop_assert_eq!(hinted.stats().handed_over, 0);

@@ -2,8 +2,9 @@
 //!
 //! The QP and its rows are those of [`super::dense_ipm`], taken in the step form, so `x = 0` is
 //! the SQP's current point. When that point is feasible (every SQP iterate after a start's
-//! first is), a primal active-set method starts there, with the rows active at it as its first
-//! working set. Consecutive subproblems of one SQP solve differ little, so the method typically
+//! first is), a primal active-set method starts there. Its first working set is the rows active
+//! there that were in the previous QP's final working set (all rows active there for a solve's
+//! first QP). Consecutive subproblems of one SQP solve differ little, so the method typically
 //! changes a few rows and stops; its solution is exact up to rounding.
 //!
 //! The slacks are not variables of the method. A slack `ξ` with band row `σ aᵀz − ξ ≤ b_r` and
@@ -23,7 +24,9 @@
 //! A hard row violated at the current point (a start's first subproblem may violate the level
 //! bounds) gets the same treatment as a slack with a linear penalty `M` far above any multiplier
 //! of the problem (an exact penalty), starting `On`; once the method ends with every such row
-//! `Off` or `Kink`, the solution is that of the QP itself.
+//! `Off` or `Kink`, the solution is that of the QP itself. With more than [`ELASTIC_LIMIT`]
+//! violated rows the method begins at a feasible point the caller knows instead
+//! ([`QpSolver::solve_near`]: another start's point).
 //!
 //! The QP goes to the interior-point method instead when a violated hard row is still violated
 //! at the end (the QP may be infeasible, or `M` too small), a slope `c` is negative (then a slack
@@ -88,9 +91,14 @@ pub enum Handover {
     Infeasible,
     /// More hard rows are violated at the current point than the elastic limit allows.
     TooManyViolations,
+    /// A slack's penalty slope at zero is negative.
     NegativeSlope,
+    /// A working row could not be kept independent, or the final point left a row it was
+    /// meant to hold.
     Degenerate,
+    /// The reduced Hessian `K` failed its Cholesky factorisation.
     NotPositiveDefinite,
+    /// No solution within `15 n_z + 50` iterations.
     IterationLimit,
 }
 
@@ -99,7 +107,8 @@ pub enum Handover {
 pub struct ActiveSetStats {
     /// By the active-set method.
     pub solved: usize,
-    /// By the active-set method, from a current point that violated some hard rows.
+    /// By the active-set method, from a current point that violated some hard rows (made
+    /// elastic, or the method began at the given feasible point instead).
     pub from_infeasible_point: usize,
     /// By the interior-point method, because the current point violated more hard rows than
     /// the elastic limit.
@@ -262,14 +271,16 @@ impl QpSolver for ActiveSetQp {
     ) -> QpOutcome {
         let previous = self.previous.take();
         let mut result = self.run(h_dense, h_diag, q, b, previous.as_deref(), None);
+        let mut from_hint = false;
         if let (Err(Handover::TooManyViolations), Some(x0)) = (&result, x0) {
+            from_hint = true;
             result = self.run(h_dense, h_diag, q, b, None, Some(x0));
         }
         match result {
             Ok((out, elastic, working)) => {
                 self.previous = Some(working);
                 self.stats.solved += 1;
-                self.stats.from_infeasible_point += usize::from(elastic || x0.is_some());
+                self.stats.from_infeasible_point += usize::from(elastic || from_hint);
                 out
             }
             Err(reason) => {
