@@ -332,6 +332,25 @@ fn bad_solver_setting_is_rejected() {
     rejects(
         &edited(
             "starts = [\"warm\", \"hold\"]",
+            &format!("{qp}backend = \"active-set\"\nformulation = \"stagewise\""),
+        ),
+        &[
+            "controller.solver.qp.backend",
+            "active-set",
+            "stagewise",
+            "clarabel",
+        ],
+    );
+    rejects(
+        &edited(
+            "starts = [\"warm\", \"hold\"]",
+            &format!("{qp}backend = \"activeset\""),
+        ),
+        &["activeset", "active-set", "dense", "clarabel"],
+    );
+    rejects(
+        &edited(
+            "starts = [\"warm\", \"hold\"]",
             &format!("{qp}formulation = \"sparse\""),
         ),
         &["sparse", "stagewise", "auto"],
