@@ -210,6 +210,15 @@ impl ActiveSetQp {
         self
     }
 
+    /// `a_gᵀ x` for every group `g`.
+    fn group_values(&self, x: &[f64]) -> Vec<f64> {
+        self.rows
+            .groups
+            .iter()
+            .map(|g| g.a.iter().map(|&(c, v)| v * x[c]).sum())
+            .collect()
+    }
+
     /// How the QPs so far were solved.
     pub fn stats(&self) -> ActiveSetStats {
         self.stats
@@ -360,12 +369,7 @@ impl<'a> Method<'a> {
         // The starting point in z (the current point unless another is given) and each
         // group's value there; a row's room is `b − σ t`.
         let dz = z0.map_or_else(|| vec![0.0; n_z], |z| z[..n_z].to_vec());
-        let t: Vec<f64> = qp
-            .rows
-            .groups
-            .iter()
-            .map(|g| g.a.iter().map(|&(c, v)| v * dz[c]).sum())
-            .collect();
+        let t = qp.group_values(&dz);
         let room = |group: usize, row: usize, sign: f64| b[row] - sign * t[group];
         let mut soft = Vec::with_capacity(qp.n_xi);
         for (k, s) in qp.slacks.iter().enumerate() {
@@ -545,9 +549,9 @@ impl<'a> Method<'a> {
     }
 
     /// `L⁻¹ l` for the current states, with `l = q_z + Σ_On (c − h β) σ a` the linear term of
-    /// the objective in `z` (from `½ h (σaᵀz − β)² + c (σaᵀz − β)`), and the working rows' `e`.
-    /// Built afresh, not updated: an elastic row's `c` is large, and adding and removing it
-    /// again would leave its rounding behind.
+    /// the objective in `z` (from `½ h (σaᵀz − β)² + c (σaᵀz − β)`). Built afresh, not
+    /// updated: an elastic row's `c` is large, and adding and removing it again would leave its
+    /// rounding behind.
     fn linear_term(&mut self) {
         let n_z = self.qp.n_z;
         let mut l_term = self.q[..n_z].to_vec();
@@ -561,18 +565,19 @@ impl<'a> Method<'a> {
         }
         linalg::forward_substitute(&self.l, &mut l_term);
         self.y_l = l_term;
-        for (e, vi) in self.e.iter_mut().zip(&self.v) {
-            *e = linalg::dot(vi, &self.y_l);
-        }
     }
 
     /// Soft row `soft` entered or left `On`: its penalty's terms enter or leave `K` and `l`.
-    /// With no curvature (`h = 0`: elastic rows) only `l` changes.
+    /// With no curvature (`h = 0`: elastic rows) only `l` changes, and with it each working
+    /// row's `e`.
     fn on_changed(&mut self, soft: usize) -> Result<(), Handover> {
         if self.soft[soft].h != 0.0 {
             return self.factor();
         }
         self.linear_term();
+        for (e, vi) in self.e.iter_mut().zip(&self.v) {
+            *e = linalg::dot(vi, &self.y_l);
+        }
         Ok(())
     }
 
@@ -675,7 +680,6 @@ impl<'a> Method<'a> {
     /// Iterates to the solution; returns the iteration count.
     fn run(&mut self) -> Result<u32, Handover> {
         let qp = self.qp;
-        let groups = &qp.rows.groups;
         let max_iterations = ITERATION_LIMIT_PER_VARIABLE * qp.n_z + 50;
         for iteration in 0..max_iterations {
             let (z_star, lambda) = self.equality_minimiser();
@@ -683,10 +687,7 @@ impl<'a> Method<'a> {
             // A step at rounding level is no step: go to the multipliers.
             let p_norm = linalg::norm_inf(&p);
             let negligible = p_norm <= 1e-13 * (1.0 + linalg::norm_inf(&self.dz));
-            let s: Vec<f64> = groups
-                .iter()
-                .map(|g| g.a.iter().map(|&(c, v)| v * p[c]).sum())
-                .collect();
+            let s = qp.group_values(&p);
             // Ratio test over the inequalities not in the working set.
             let threshold = |g: usize| 1e-12 * qp.norm1[g] * p_norm;
             let mut alpha = 1.0;
@@ -807,14 +808,14 @@ impl<'a> Method<'a> {
     /// violated.
     fn outcome(&self, iterations: u32) -> Result<QpOutcome, Handover> {
         let qp = self.qp;
+        let t = qp.group_values(&self.dz);
         // Rows left out of the ratio test as dependent on the working set move only as far as
         // they are not quite dependent; should one have left its bound, the QP goes elsewhere.
         let violated = qp.hard.iter().any(|&(group, row, sign)| {
-            !self.elastic[row]
-                && sign * self.group_dot(group, &self.dz) - self.b[row] > FEASIBILITY_TOLERANCE
+            !self.elastic[row] && sign * t[group] - self.b[row] > FEASIBILITY_TOLERANCE
         });
         let off_state = self.soft.iter().zip(&self.state).any(|(s, state)| {
-            let excess = s.sign * self.group_dot(s.group, &self.dz) - s.margin;
+            let excess = s.sign * t[s.group] - s.margin;
             match state {
                 SlackState::Off => excess > FEASIBILITY_TOLERANCE,
                 SlackState::On => excess < -FEASIBILITY_TOLERANCE,
@@ -842,7 +843,7 @@ impl<'a> Method<'a> {
         for (k, (s, state)) in self.soft.iter().zip(&self.state).enumerate() {
             // The excess ξ = σ aᵀz − β, zero unless `On`.
             let excess = match state {
-                SlackState::On => s.sign * self.group_dot(s.group, &self.dz) - s.margin,
+                SlackState::On => s.sign * t[s.group] - s.margin,
                 SlackState::Off | SlackState::Kink => 0.0,
             };
             let Some(bound) = s.bound_row else {
