@@ -37,6 +37,7 @@ use crate::ocp::{add_negative_curvature, ObjectiveParts, OcpData, OcpPump};
 use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome};
 use crate::solver::settings::{QpSettings, SqpSettings};
 use crate::solver::sqp::SqpProblem;
+use crate::solver::working_set::{upper_symmetric_mul, WorkingSetQp, WorkingSetStats};
 
 /// What a constraint row of the stage-wise OCP says (its right-hand side depends on it).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -393,15 +394,33 @@ impl StagewiseStructure {
                 self.n_equalities,
                 settings.clone(),
             ),
+            guess: settings.reuse_working_set.then(|| {
+                WorkingSetQp::new(
+                    self.p_colptr.clone(),
+                    self.p_rowval.clone(),
+                    self.constraints.clone(),
+                    self.n_equalities,
+                    settings.tolerance,
+                )
+            }),
             p_values: vec![0.0; self.p_rowval.len()],
             block: Mat::zeros(self.n_blocks, self.n_blocks),
         }
     }
 }
 
+impl StagewiseWorkspace {
+    /// What the working-set solves did (`None` with `qp.reuse_working_set = false`).
+    pub fn working_set_stats(&self) -> Option<WorkingSetStats> {
+        self.guess.as_ref().map(WorkingSetQp::stats)
+    }
+}
+
 /// The stage-wise QP backend and the buffers reused at every SQP iteration.
 pub struct StagewiseWorkspace {
     qp: ClarabelQp,
+    /// The last QP's working set, tried before Clarabel (`qp.reuse_working_set`).
+    guess: Option<WorkingSetQp>,
     p_values: Vec<f64>,
     /// One `M_a` at a time.
     block: Mat,
@@ -610,6 +629,13 @@ pub struct StagewiseSqp<'a> {
 }
 
 impl SqpProblem for StagewiseSqp<'_> {
+    /// A new start's first QP goes to Clarabel: its active rows differ from those of the last
+    /// QP solved (of the previous step or another start) in too many places.
+    fn begin(&mut self) {
+        if let Some(g) = self.ws.guess.as_mut() {
+            g.forget();
+        }
+    }
     fn rows(&self) -> (&Constraints, &[f64], usize) {
         (&self.s.constraints, &self.inst.b, self.s.n_equalities)
     }
@@ -629,23 +655,22 @@ impl SqpProblem for StagewiseSqp<'_> {
         inst.fill_hessian(s, x, settings.hessian_regularization, self.ws);
         let bx = upper_symmetric_mul(&s.p_colptr, &s.p_rowval, &self.ws.p_values, x);
         let q: Vec<f64> = g.iter().zip(&bx).map(|(g, b)| g - b).collect();
-        let mut out = self.ws.qp.solve_sparse(&self.ws.p_values, &q, &inst.b);
+        let ws = &mut *self.ws;
+        let guessed = ws
+            .guess
+            .as_mut()
+            .and_then(|g| g.solve(&ws.p_values, &q, &inst.b));
+        let mut out = match guessed {
+            Some(out) => out,
+            None => {
+                let out = ws.qp.solve_sparse(&ws.p_values, &q, &inst.b);
+                if let Some(g) = ws.guess.as_mut() {
+                    g.remember(&out);
+                }
+                out
+            }
+        };
         out.x.iter_mut().zip(x).for_each(|(d, x)| *d -= x);
         out
     }
-}
-
-/// `P x` for a symmetric `P` given by its upper triangle in CSC form.
-fn upper_symmetric_mul(colptr: &[usize], rowval: &[usize], values: &[f64], x: &[f64]) -> Vec<f64> {
-    let mut out = vec![0.0; x.len()];
-    for c in 0..colptr.len() - 1 {
-        for k in colptr[c]..colptr[c + 1] {
-            let (r, v) = (rowval[k], values[k]);
-            out[r] += v * x[c];
-            if r != c {
-                out[c] += v * x[r];
-            }
-        }
-    }
-    out
 }

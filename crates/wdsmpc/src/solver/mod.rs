@@ -12,6 +12,7 @@ pub mod qp;
 pub mod result;
 pub mod settings;
 pub mod sqp;
+pub mod working_set;
 pub mod workspace;
 
 pub use info::{SqpInfo, StartReport};

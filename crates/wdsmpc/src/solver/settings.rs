@@ -124,6 +124,11 @@ pub struct QpSettings {
     /// Clarabel's iterative refinement of each KKT solve. Off by default: on this problem class
     /// it costs about a third of the QP time and the SQP's KKT test already guards accuracy.
     pub iterative_refinement: bool,
+    /// Stage-wise form: solve each QP first on the previous QP's active rows (a few rounds of
+    /// the primal–dual active-set rule on one sparse factorisation each,
+    /// [`super::working_set`]) and call Clarabel only when that does not reach a KKT point.
+    /// `false` leaves every QP to Clarabel, the reference.
+    pub reuse_working_set: bool,
 }
 
 impl Default for QpSettings {
@@ -134,6 +139,7 @@ impl Default for QpSettings {
             tolerance: 1e-9,
             max_iterations: 200,
             iterative_refinement: false,
+            reuse_working_set: true,
         }
     }
 }
