@@ -15,6 +15,7 @@ use crate::model::JunctionBalance;
 use crate::network::Network;
 use crate::ocp::{KktResiduals, ObjectiveParts, OcpData, OcpStructure};
 use crate::scenario::Scenario;
+use crate::solver::working_set::WorkingSetStats;
 use crate::solver::{
     self, qp, CondensedSqp, QpFormulation, SqpResult, SqpSettings, SqpStatus, SqpWorkspace,
     StartPoint,
@@ -203,6 +204,15 @@ impl Mpc {
             Formulation::Stagewise { structure, .. } => Some(structure),
             Formulation::Condensed { .. } => None,
         }
+    }
+
+    /// What the working-set solves of the stage-wise QPs did, summed over the starts (`None`
+    /// for the condensed form or with `qp.reuse_working_set = false`).
+    pub fn working_set_stats(&self) -> Option<WorkingSetStats> {
+        let Formulation::Stagewise { workspaces, .. } = &self.form else {
+            return None;
+        };
+        workspaces.iter().map(|ws| ws.working_set_stats()).sum()
     }
 
     /// Number of variables of the OCP as solved (blocked inputs and slacks when condensed; all

@@ -628,6 +628,17 @@ pub struct StagewiseSqp<'a> {
     pub ws: &'a mut StagewiseWorkspace,
 }
 
+impl StagewiseSqp<'_> {
+    /// The QP model of a step `d` at `x` (gradient `g`): `gᵀd + ½ dᵀBd` with `B` the
+    /// convexified Hessian [`SqpProblem::qp_step`] builds there.
+    pub fn qp_model(&mut self, x: &[f64], g: &[f64], d: &[f64], settings: &SqpSettings) -> f64 {
+        let (s, inst) = (self.s, self.inst);
+        inst.fill_hessian(s, x, settings.hessian_regularization, self.ws);
+        let bd = upper_symmetric_mul(&s.p_colptr, &s.p_rowval, &self.ws.p_values, d);
+        linalg::dot(g, d) + 0.5 * linalg::dot(d, &bd)
+    }
+}
+
 impl SqpProblem for StagewiseSqp<'_> {
     /// A new start's first QP goes to Clarabel: its active rows differ from those of the last
     /// QP solved (of the previous step or another start) in too many places.
@@ -665,7 +676,7 @@ impl SqpProblem for StagewiseSqp<'_> {
             None => {
                 let out = ws.qp.solve_sparse(&ws.p_values, &q, &inst.b);
                 if let Some(g) = ws.guess.as_mut() {
-                    g.remember(&out);
+                    g.remember(&out, &inst.b);
                 }
                 out
             }

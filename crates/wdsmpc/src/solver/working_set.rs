@@ -53,6 +53,23 @@ pub struct WorkingSetStats {
     pub rounds: usize,
 }
 
+impl std::ops::Add for WorkingSetStats {
+    type Output = WorkingSetStats;
+    fn add(self, o: WorkingSetStats) -> WorkingSetStats {
+        WorkingSetStats {
+            attempted: self.attempted + o.attempted,
+            solved: self.solved + o.solved,
+            rounds: self.rounds + o.rounds,
+        }
+    }
+}
+
+impl std::iter::Sum for WorkingSetStats {
+    fn sum<I: Iterator<Item = WorkingSetStats>>(iter: I) -> WorkingSetStats {
+        iter.fold(WorkingSetStats::default(), |a, b| a + b)
+    }
+}
+
 /// The working-set solver of one QP structure: `min ½ xᵀPx + qᵀx` s.t. the first `n_eq` rows
 /// of `A x = b`, the rest `A x ≤ b`, with `P` given by its upper triangle on a fixed pattern.
 pub struct WorkingSetQp {
@@ -150,16 +167,18 @@ impl WorkingSetQp {
         self.stats
     }
 
-    /// Takes the active rows of a solution found elsewhere (multiplier above a small fraction
-    /// of the largest) as the next guess.
-    pub fn remember(&mut self, out: &QpOutcome) {
+    /// Takes the active rows of a solution `out` of the QP with right-hand side `b`, found
+    /// elsewhere, as the next guess.
+    pub fn remember(&mut self, out: &QpOutcome, b: &[f64]) {
         if !out.status.is_solved() || out.y.len() != self.working.len() {
             self.has_guess = false;
             return;
         }
-        let threshold = 1e-8 * (1.0 + linalg::norm_inf(&out.y[self.n_eq..]));
-        for (w, &y) in self.working.iter_mut().zip(&out.y).skip(self.n_eq) {
-            *w = y > threshold;
+        // An interior-point solution has y_r (b − A x)_r ≈ μ small on every row: a row is
+        // taken as active where its multiplier exceeds its slack.
+        let r = self.a.residuals(&out.x, b);
+        for (i, w) in self.working.iter_mut().enumerate().skip(self.n_eq) {
+            *w = out.y[i] > -r[i];
         }
         self.has_guess = true;
     }
@@ -275,7 +294,10 @@ impl WorkingSetQp {
         let mut rhs: Vec<f64> = q.iter().map(|v| -v).collect();
         rhs.extend((0..m).map(|r| if self.in_working_set(r) { b[r] } else { 0.0 }));
         let mut sol = rhs.clone();
-        self.factor.as_mut().expect("factored above").solve(&mut sol);
+        self.factor
+            .as_mut()
+            .expect("factored above")
+            .solve(&mut sol);
         let rhs_norm = linalg::norm_inf(&rhs).max(1.0);
         for _ in 0..REFINEMENT_STEPS {
             let mut residual = self.unregularised_residual(p_values, &rhs, &sol);
@@ -359,4 +381,93 @@ pub fn upper_symmetric_mul(
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `min ½(x₁² + x₂²) − x₁ − x₂` s.t. `x₁ + x₂ = 1`, `x₁ ≤ 0.2`, `−x₂ ≤ 0`. By hand:
+    /// `x = (0.2, 0.8)`; stationarity `x₁ − 1 + λ + μ = 0`, `x₂ − 1 + λ = 0` gives the equality's
+    /// `λ = 0.2` and the bound's `μ = 0.6`; `x₂ ≥ 0` is inactive.
+    fn hand_qp() -> (WorkingSetQp, Vec<f64>, Vec<f64>, Vec<f64>) {
+        let rows = vec![vec![(0, 1.0), (1, 1.0)], vec![(0, 1.0)], vec![(1, -1.0)]];
+        let a = Constraints::from_rows(2, &rows);
+        // Upper triangle of P = I: columns 0 and 1, one diagonal entry each.
+        let qp = WorkingSetQp::new(vec![0, 1, 2], vec![0, 1], a, 1, 1e-9);
+        (qp, vec![1.0, 1.0], vec![-1.0, -1.0], vec![1.0, 0.2, 0.0])
+    }
+
+    fn outcome(x: Vec<f64>, y: Vec<f64>) -> QpOutcome {
+        QpOutcome {
+            status: QpStatus::Solved,
+            x,
+            y,
+            iterations: 0,
+            rescued: false,
+        }
+    }
+
+    #[test]
+    fn no_guess_means_no_attempt() {
+        let (mut qp, p, q, b) = hand_qp();
+        assert!(qp.solve(&p, &q, &b).is_none());
+        assert_eq!(qp.stats().attempted, 0);
+    }
+
+    #[test]
+    fn an_empty_guess_is_corrected_to_the_hand_solution() {
+        let (mut qp, p, q, b) = hand_qp();
+        // Last time the bound was x₁ ≤ 0.7 and inactive at x = (0.5, 0.5): the first round
+        // finds that point again, which violates x₁ ≤ 0.2; the second round has the row in W
+        // and meets every condition.
+        qp.remember(
+            &outcome(vec![0.5, 0.5], vec![0.5, 0.0, 0.0]),
+            &[1.0, 0.7, 0.0],
+        );
+        let out = qp.solve(&p, &q, &b).expect("solved on the corrected guess");
+        assert_eq!(out.iterations, 2);
+        for (got, want) in out.x.iter().zip([0.2, 0.8]) {
+            assert!((got - want).abs() < 1e-12, "x {:?}", out.x);
+        }
+        for (got, want) in out.y.iter().zip([0.2, 0.6, 0.0]) {
+            assert!((got - want).abs() < 1e-12, "y {:?}", out.y);
+        }
+        assert_eq!(
+            qp.stats(),
+            WorkingSetStats {
+                attempted: 1,
+                solved: 1,
+                rounds: 2
+            }
+        );
+        // The final working set is kept: the same QP again takes one round.
+        assert_eq!(qp.solve(&p, &q, &b).map(|o| o.iterations), Some(1));
+    }
+
+    #[test]
+    fn a_row_with_a_negative_multiplier_leaves_the_working_set() {
+        let (mut qp, p, q, mut b) = hand_qp();
+        qp.remember(&outcome(vec![0.2, 0.8], vec![0.2, 0.6, 0.0]), &b);
+        // With x₁ ≤ 0.7 the bound holds x₁ above its optimum 0.5: its multiplier comes out
+        // negative (−0.4), it leaves, and the solution is the unconstrained (0.5, 0.5).
+        b[1] = 0.7;
+        let out = qp.solve(&p, &q, &b).expect("solved");
+        assert_eq!(out.iterations, 2);
+        assert!((out.x[0] - 0.5).abs() < 1e-12 && (out.x[1] - 0.5).abs() < 1e-12);
+        assert!(out.y[1] == 0.0 && (out.y[0] - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_infeasible_qp_is_not_claimed_solved() {
+        let (mut qp, p, q, mut b) = hand_qp();
+        qp.remember(&outcome(vec![0.2, 0.8], vec![0.2, 0.6, 0.0]), &b);
+        // x₁ ≤ −1 and x₂ ≥ 3 with x₁ + x₂ = 1 cannot all hold.
+        b[1] = -1.0;
+        b[2] = -3.0;
+        assert!(qp.solve(&p, &q, &b).is_none());
+        // The guess is dropped after a failure.
+        assert!(qp.solve(&p, &q, &b).is_none());
+        assert_eq!(qp.stats().attempted, 1);
+    }
 }
