@@ -207,7 +207,7 @@ impl Mpc {
     }
 
     /// What the working-set solves of the stage-wise QPs did, summed over the starts (`None`
-    /// for the condensed form or with `qp.reuse_working_set = false`).
+    /// for the condensed form or where `qp.working_set` is off).
     pub fn working_set_stats(&self) -> Option<WorkingSetStats> {
         let Formulation::Stagewise { workspaces, .. } = &self.form else {
             return None;

@@ -394,15 +394,18 @@ impl StagewiseStructure {
                 self.n_equalities,
                 settings.clone(),
             ),
-            guess: settings.reuse_working_set.then(|| {
-                WorkingSetQp::new(
-                    self.p_colptr.clone(),
-                    self.p_rowval.clone(),
-                    self.constraints.clone(),
-                    self.n_equalities,
-                    settings.tolerance,
-                )
-            }),
+            guess: settings
+                .working_set
+                .enabled(self.constraints.n_rows())
+                .then(|| {
+                    WorkingSetQp::new(
+                        self.p_colptr.clone(),
+                        self.p_rowval.clone(),
+                        self.constraints.clone(),
+                        self.n_equalities,
+                        settings.tolerance,
+                    )
+                }),
             p_values: vec![0.0; self.p_rowval.len()],
             block: Mat::zeros(self.n_blocks, self.n_blocks),
         }
@@ -410,7 +413,7 @@ impl StagewiseStructure {
 }
 
 impl StagewiseWorkspace {
-    /// What the working-set solves did (`None` with `qp.reuse_working_set = false`).
+    /// What the working-set solves did (`None` where `qp.working_set` is off).
     pub fn working_set_stats(&self) -> Option<WorkingSetStats> {
         self.guess.as_ref().map(WorkingSetQp::stats)
     }
@@ -419,7 +422,7 @@ impl StagewiseWorkspace {
 /// The stage-wise QP backend and the buffers reused at every SQP iteration.
 pub struct StagewiseWorkspace {
     qp: ClarabelQp,
-    /// The last QP's working set, tried before Clarabel (`qp.reuse_working_set`).
+    /// The last QP's working set, tried before Clarabel (`qp.working_set`).
     guess: Option<WorkingSetQp>,
     p_values: Vec<f64>,
     /// One `M_a` at a time.

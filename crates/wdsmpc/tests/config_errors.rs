@@ -355,6 +355,13 @@ fn bad_solver_setting_is_rejected() {
         ),
         &["sparse", "stagewise", "auto"],
     );
+    rejects(
+        &edited(
+            "starts = [\"warm\", \"hold\"]",
+            &format!("{qp}working_set = \"yes\""),
+        ),
+        &["working_set", "yes", "auto", "on", "off"],
+    );
 }
 
 #[test]

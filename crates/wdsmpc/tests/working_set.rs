@@ -1,4 +1,4 @@
-//! The working-set solve of the stage-wise QPs (`qp.reuse_working_set`, `solver::working_set`)
+//! The working-set solve of the stage-wise QPs (`qp.working_set`, `solver::working_set`)
 //! against Clarabel, the reference: on random states of generated networks, the QPs an SQP
 //! meets after its first are solved to the same step and objective, and the closed loop costs
 //! the same.
@@ -8,7 +8,7 @@ mod common;
 use proptest::prelude::*;
 use wdsmpc::generate::{generate, GenerateSettings};
 use wdsmpc::mpc::Mpc;
-use wdsmpc::solver::{QpFormulation, SqpProblem, SqpSettings};
+use wdsmpc::solver::{QpFormulation, SqpProblem, SqpSettings, WorkingSetReuse};
 use wdsmpc::stagewise::StagewiseSqp;
 use wdsmpc::{Problem, Strategy};
 
@@ -20,7 +20,11 @@ fn generated_problem(tanks: usize, seed: u64) -> Problem {
 fn controller(problem: &Problem, strategy: Strategy, reuse: bool) -> Mpc {
     common::controller(problem, strategy, |qp| {
         qp.formulation = QpFormulation::Stagewise;
-        qp.reuse_working_set = reuse;
+        qp.working_set = if reuse {
+            WorkingSetReuse::On
+        } else {
+            WorkingSetReuse::Off
+        };
     })
 }
 
@@ -43,7 +47,7 @@ fn compare_qp_sequence(
     let inst = s.instance(data.clone());
     let settings: SqpSettings = problem.controller.solver.clone();
     let mut reference_qp = settings.qp.clone();
-    reference_qp.reuse_working_set = false;
+    reference_qp.working_set = WorkingSetReuse::Off;
     let (mut guessing, mut reference) = (s.qp_solver(&settings.qp), s.qp_solver(&reference_qp));
     let v_hold: Vec<f64> = (0..s.horizon).flat_map(|_| data.v_prev.clone()).collect();
     let mut x = inst.point_of(s, &s.map.reduce(&v_hold, &data.v_prev));

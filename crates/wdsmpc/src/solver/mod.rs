@@ -17,6 +17,8 @@ pub mod workspace;
 
 pub use info::{SqpInfo, StartReport};
 pub use result::{SqpResult, SqpStatus};
-pub use settings::{QpBackend, QpFormulation, QpSettings, SqpSettings, StartPoint};
+pub use settings::{
+    QpBackend, QpFormulation, QpSettings, SqpSettings, StartPoint, WorkingSetReuse,
+};
 pub use sqp::{solve, solve_from, CondensedSqp, SqpProblem};
 pub use workspace::SqpWorkspace;

@@ -124,11 +124,40 @@ pub struct QpSettings {
     /// Clarabel's iterative refinement of each KKT solve. Off by default: on this problem class
     /// it costs about a third of the QP time and the SQP's KKT test already guards accuracy.
     pub iterative_refinement: bool,
-    /// Stage-wise form: solve each QP first on the previous QP's active rows (a few rounds of
-    /// the primal–dual active-set rule on one sparse factorisation each,
-    /// [`super::working_set`]) and call Clarabel only when that does not reach a KKT point.
-    /// `false` leaves every QP to Clarabel, the reference.
-    pub reuse_working_set: bool,
+    /// Stage-wise form: whether each QP is first solved on the previous QP's active rows.
+    pub working_set: WorkingSetReuse,
+}
+
+/// Whether the stage-wise QPs are first solved on the previous QP's active rows (a few rounds of
+/// the primal–dual active-set rule, one sparse factorisation each, [`super::working_set`]),
+/// Clarabel taking those that do not reach a KKT point there.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum WorkingSetReuse {
+    /// `on` up to [`AUTO_WORKING_SET_MAX_ROWS`] constraint rows, else `off`.
+    #[default]
+    Auto,
+    On,
+    /// Every QP to Clarabel, the reference.
+    Off,
+}
+
+/// Most constraint rows of the stage-wise QP for which `working_set = "auto"` is on. The
+/// working set keeps a second factorisation of a KKT system as large as Clarabel's, per start:
+/// on the Barcelona-size network at Np = 168 (about 109 000 rows) that took the peak memory
+/// from 213 to 360 MiB while the time per step stayed within the machine's spread
+/// (25.8 s against 27.6 s), and at Np = 24 (about 16 000 rows) it cut the step 2.5 to 3.4 times.
+pub const AUTO_WORKING_SET_MAX_ROWS: usize = 40_000;
+
+impl WorkingSetReuse {
+    /// Whether the working set is used on a stage-wise QP of `n_rows` rows.
+    pub fn enabled(self, n_rows: usize) -> bool {
+        match self {
+            WorkingSetReuse::Auto => n_rows <= AUTO_WORKING_SET_MAX_ROWS,
+            WorkingSetReuse::On => true,
+            WorkingSetReuse::Off => false,
+        }
+    }
 }
 
 impl Default for QpSettings {
@@ -139,7 +168,7 @@ impl Default for QpSettings {
             tolerance: 1e-9,
             max_iterations: 200,
             iterative_refinement: false,
-            reuse_working_set: true,
+            working_set: WorkingSetReuse::Auto,
         }
     }
 }
