@@ -8,7 +8,6 @@
 mod common;
 
 use proptest::prelude::*;
-use wdsmpc::generate::{generate, GenerateSettings};
 use wdsmpc::mpc::Mpc;
 use wdsmpc::ocp::OcpData;
 use wdsmpc::solver::QpFormulation;
@@ -107,7 +106,7 @@ fn check_same_point(problem: &Problem, strategy: Strategy, data: &OcpData, z_see
 #[test]
 fn both_forms_agree_at_the_point_of_any_reduced_input() {
     let problem = Problem::reference();
-    let small = generated_problem(4, 3);
+    let small = common::generated_problem(4, 3);
     for strategy in Strategy::ALL {
         for (k, seed) in [(0usize, 0.37), (11, 1.3)] {
             let mpc = controller(&problem, strategy, QpFormulation::Lifted);
@@ -120,12 +119,6 @@ fn both_forms_agree_at_the_point_of_any_reduced_input() {
         let data = data_at(&small, &mpc, 5, &fill, &prev);
         check_same_point(&small, strategy, &data, 0.71);
     }
-}
-
-/// A generated network of `tanks` tanks (seed `seed`), as a user's file would give it.
-fn generated_problem(tanks: usize, seed: u64) -> Problem {
-    let spec = generate(&GenerateSettings::scaled(tanks, seed)).unwrap();
-    Problem::from_toml(&spec.to_toml()).unwrap()
 }
 
 proptest! {
@@ -165,7 +158,7 @@ proptest! {
 /// they agree to ~2e-8 (none 1e-9), so the difference is the stopping test, not the form.
 #[test]
 fn both_forms_give_the_same_closed_loop_on_a_generated_network() {
-    let mut problem = generated_problem(4, 3);
+    let mut problem = common::generated_problem(4, 3);
     problem.controller.solver.kkt_tolerance = 1e-8;
     problem.controller.solver.qp.tolerance = 1e-11;
     for strategy in [Strategy::None, Strategy::Idib] {
@@ -184,7 +177,7 @@ fn both_forms_give_the_same_closed_loop_on_a_generated_network() {
 /// iteration limit.
 #[test]
 fn extrapolation_cuts_the_sqp_iterations_on_a_generated_network() {
-    let mut problem = generated_problem(8, 1);
+    let mut problem = common::generated_problem(8, 1);
     problem.scenario.simulation_steps = 4;
     let run = |extrapolation: bool| {
         let mut controller = problem.controller.clone();
@@ -209,7 +202,7 @@ fn extrapolation_cuts_the_sqp_iterations_on_a_generated_network() {
 /// the plan of one after the other, in both forms.
 #[test]
 fn parallel_starts_give_the_same_closed_loop() {
-    let mut problem = generated_problem(8, 1);
+    let mut problem = common::generated_problem(8, 1);
     problem.scenario.simulation_steps = 3;
     for formulation in [QpFormulation::Stagewise, QpFormulation::Lifted] {
         let records = |parallel: bool| {

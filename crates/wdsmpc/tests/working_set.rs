@@ -6,16 +6,10 @@
 mod common;
 
 use proptest::prelude::*;
-use wdsmpc::generate::{generate, GenerateSettings};
 use wdsmpc::mpc::Mpc;
 use wdsmpc::solver::{QpFormulation, SqpProblem, SqpSettings, WorkingSetReuse};
 use wdsmpc::stagewise::StagewiseSqp;
 use wdsmpc::{Problem, Strategy};
-
-fn generated_problem(tanks: usize, seed: u64) -> Problem {
-    let spec = generate(&GenerateSettings::scaled(tanks, seed)).unwrap();
-    Problem::from_toml(&spec.to_toml()).unwrap()
-}
 
 fn controller(problem: &Problem, strategy: Strategy, reuse: bool) -> Mpc {
     common::controller(problem, strategy, |qp| {
@@ -128,7 +122,7 @@ proptest! {
         fill in prop::collection::vec(0.05f64..0.95, 4),
         prev in prop::collection::vec(0.0f64..1.0, 16),
     ) {
-        let problem = generated_problem(4, seed);
+        let problem = common::generated_problem(4, seed);
         let nu = problem.network.actuators.len();
         prop_assume!(prev.len() >= nu);
         let solved = compare_qp_sequence(&problem, strategy, hour, &fill, &prev[..nu]);
@@ -142,7 +136,7 @@ proptest! {
 /// its QPs are solved on a working set.
 #[test]
 fn the_closed_loop_is_the_same_with_and_without_working_sets() {
-    let mut problem = generated_problem(8, 1);
+    let mut problem = common::generated_problem(8, 1);
     problem.controller.solver.kkt_tolerance = 1e-8;
     for strategy in [Strategy::None, Strategy::Idib] {
         let costs: Vec<f64> = [true, false]

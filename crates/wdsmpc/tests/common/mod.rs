@@ -27,6 +27,13 @@ pub fn random_state(problem: &Problem, fill: &[f64], prev: &[f64]) -> (Vec<f64>,
     (levels, u_prev)
 }
 
+/// A generated network of `tanks` tanks (seed `seed`), as a user's file would give it.
+pub fn generated_problem(tanks: usize, seed: u64) -> Problem {
+    let spec = wdsmpc::generate::generate(&wdsmpc::generate::GenerateSettings::scaled(tanks, seed))
+        .unwrap();
+    Problem::from_toml(&spec.to_toml()).unwrap()
+}
+
 /// A controller whose QP settings `qp` adjusts.
 pub fn controller(problem: &Problem, strategy: Strategy, qp: impl Fn(&mut QpSettings)) -> Mpc {
     let mut settings = problem.controller.clone();
