@@ -1,8 +1,8 @@
 //! A sparse QP solved on a guessed working set, for the stage-wise OCP.
 //!
-//! The QPs of one SQP solve, and those of consecutive MPC steps, mostly share their active rows:
-//! after the first QP only the values move. [`WorkingSetQp`] takes the rows that were active in
-//! the last QP as a guess `W` and solves the equality-constrained QP on them,
+//! Once an SQP solve settles, its consecutive QPs share their active rows and only the values
+//! move. [`WorkingSetQp`] takes the rows that were active in the last QP as a guess `W` and
+//! solves the equality-constrained QP on them,
 //!
 //! ```text
 //! [ P   A_Wᵀ ] [ x   ]   [ −q  ]
@@ -28,7 +28,7 @@ use crate::linalg;
 /// costs one factorisation, about one interior-point iteration.
 const MAX_ROUNDS: usize = 12;
 
-/// Rounds that change every offending row; later rounds change the worst one only.
+/// Rounds before this one change every offending row; from it on, only the worst one changes.
 const FULL_ROUNDS: usize = 3;
 
 /// Rows that may join or leave `W` in one round; more, and the guess is given up at once: the
@@ -200,7 +200,9 @@ impl WorkingSetQp {
         let scale_b = 1.0 + linalg::norm_inf(b);
         for round in 1..=MAX_ROUNDS {
             self.stats.rounds += 1;
-            let (x, y) = self.solve_equality_qp(p_values, q, b)?;
+            let Some((x, y)) = self.solve_equality_qp(p_values, q, b) else {
+                break; // the factorisation failed
+            };
             // The active-set rule: violated rows join, rows pulling the wrong way leave; from
             // round FULL_ROUNDS on only the worst of them, as the full rule can cycle.
             let r = self.a.residuals(&x, b);
