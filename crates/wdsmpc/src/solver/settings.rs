@@ -146,7 +146,7 @@ pub enum WorkingSetReuse {
 /// working set keeps a second factorisation of a KKT system as large as Clarabel's, per start:
 /// on the Barcelona-size network at Np = 168 (about 109 000 rows) that took the peak memory
 /// from 213 to 360 MiB while the time per step stayed within the machine's spread
-/// (25.8 s against 27.6 s), and at Np = 24 (about 16 000 rows) it cut the step 2.5 to 3.4 times.
+/// (25.8 s against 27.6 s), and at Np = 24 (about 16 000 rows) it cut the step 2.6 to 3.3 times.
 pub const AUTO_WORKING_SET_MAX_ROWS: usize = 40_000;
 
 impl WorkingSetReuse {
