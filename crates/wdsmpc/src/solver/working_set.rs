@@ -88,7 +88,10 @@ pub struct WorkingSetQp {
     p_diagonal_slots: Vec<usize>,
     /// First slot of row `r`'s column (its coefficients, then its diagonal).
     row_start: Vec<usize>,
-    kkt: CscMatrix<f64>,
+    /// The KKT pattern, until the first factorisation takes it.
+    kkt: Option<CscMatrix<f64>>,
+    /// `0, 1, …` over the KKT values: every value is rewritten at each refactorisation.
+    all_slots: Vec<usize>,
     factor: Option<QDLDLFactorisation<f64>>,
     /// The guess: which inequality rows are in `W` (equality rows always are).
     working: Vec<bool>,
@@ -154,7 +157,8 @@ impl WorkingSetQp {
             p_slots,
             p_diagonal_slots,
             row_start,
-            kkt,
+            kkt: Some(kkt),
+            all_slots: (0..nnz).collect(),
             factor: None,
             working: vec![false; m],
             has_guess: false,
@@ -346,11 +350,11 @@ impl WorkingSetQp {
     /// Numeric factorisation of the current values; the symbolic one at the first call.
     fn factor_current(&mut self) -> Result<(), ()> {
         if let Some(factor) = self.factor.as_mut() {
-            let all: Vec<usize> = (0..self.kkt_values.len()).collect();
-            factor.update_values(&all, &self.kkt_values);
+            factor.update_values(&self.all_slots, &self.kkt_values);
             return factor.refactor().map_err(|_| ());
         }
-        self.kkt.nzval.copy_from_slice(&self.kkt_values);
+        let mut kkt = self.kkt.take().ok_or(())?;
+        kkt.nzval.copy_from_slice(&self.kkt_values);
         let m = self.a_rows.len();
         let mut signs = vec![1_i8; self.n];
         signs.extend(std::iter::repeat_n(-1_i8, m));
@@ -360,8 +364,16 @@ impl WorkingSetQp {
             .regularize_delta(1e-9)
             .build()
             .map_err(|_| ())?;
-        self.factor = Some(QDLDLFactorisation::new(&self.kkt, Some(settings)).map_err(|_| ())?);
-        Ok(())
+        match QDLDLFactorisation::new(&kkt, Some(settings)) {
+            Ok(factor) => {
+                self.factor = Some(factor);
+                Ok(())
+            }
+            Err(_) => {
+                self.kkt = Some(kkt);
+                Err(())
+            }
+        }
     }
 }
 
