@@ -11,6 +11,7 @@ pub mod info;
 pub mod qp;
 pub mod result;
 pub mod settings;
+pub mod sparse_kkt;
 pub mod sqp;
 pub mod working_set;
 pub mod workspace;

@@ -18,10 +18,8 @@
 //! otherwise the caller solves the QP with its interior-point backend and hands that solution
 //! back as the next guess ([`WorkingSetQp::remember`]).
 
-use clarabel::algebra::CscMatrix;
-use clarabel::qdldl::{QDLDLFactorisation, QDLDLSettingsBuilder};
-
 use super::qp::{Constraints, QpOutcome, QpStatus};
+use super::sparse_kkt::{RowTerm, SparseKkt};
 use crate::linalg;
 
 /// Rounds of the active-set rule tried before the QP goes to the interior-point backend; each
@@ -34,13 +32,6 @@ const FULL_ROUNDS: usize = 3;
 /// Rows that may join or leave `W` in one round; more, and the guess is given up at once: the
 /// rule then tends to make the system singular (rows that cannot all hold together) or to wander.
 const MAX_CHANGES: usize = 40;
-
-/// The static regularisation of the factorisation (`+δ` on `P`, `−δ` on the rows), removed by
-/// iterative refinement against the unregularised system.
-const REGULARISATION: f64 = 1e-9;
-
-/// Refinement steps at most, per round.
-const REFINEMENT_STEPS: usize = 4;
 
 /// What the working-set solves did, summed since construction.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -78,21 +69,8 @@ pub struct WorkingSetQp {
     p_colptr: Vec<usize>,
     p_rowval: Vec<usize>,
     a: Constraints,
-    /// The rows of `A` as `(column, value)` lists, in the order of the KKT column of each row.
-    a_rows: Vec<Vec<(usize, f64)>>,
-    /// KKT values (upper triangle CSC over `n + m`), rebuilt at every round.
-    kkt_values: Vec<f64>,
-    /// Slot in `kkt_values` of each entry of `P`'s pattern.
-    p_slots: Vec<usize>,
-    /// Slot of each variable's diagonal entry (added to the pattern where `P` has none).
-    p_diagonal_slots: Vec<usize>,
-    /// First slot of row `r`'s column (its coefficients, then its diagonal).
-    row_start: Vec<usize>,
-    /// The KKT pattern, until the first factorisation takes it.
-    kkt: Option<CscMatrix<f64>>,
-    /// `0, 1, …` over the KKT values: every value is rewritten at each refactorisation.
-    all_slots: Vec<usize>,
-    factor: Option<QDLDLFactorisation<f64>>,
+    /// The KKT system over every row; the working set is its coupled set.
+    kkt: SparseKkt,
     /// The guess: which inequality rows are in `W` (equality rows always are).
     working: Vec<bool>,
     has_guess: bool,
@@ -111,55 +89,14 @@ impl WorkingSetQp {
         tolerance: f64,
     ) -> Self {
         let (n, m) = (a.a.n, a.a.m);
-        let mut a_rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); m];
-        for c in 0..n {
-            for k in a.a.colptr[c]..a.a.colptr[c + 1] {
-                a_rows[a.a.rowval[k]].push((c, a.a.nzval[k]));
-            }
-        }
-        // The KKT pattern: P's columns (with a diagonal entry each), then one column per row.
-        let (mut colptr, mut rowval) = (vec![0], Vec::new());
-        let mut p_slots = vec![0; p_rowval.len()];
-        let mut p_diagonal_slots = vec![0; n];
-        for c in 0..n {
-            let mut has_diagonal = false;
-            for k in p_colptr[c]..p_colptr[c + 1] {
-                p_slots[k] = rowval.len();
-                if p_rowval[k] == c {
-                    has_diagonal = true;
-                    p_diagonal_slots[c] = rowval.len();
-                }
-                rowval.push(p_rowval[k]);
-            }
-            if !has_diagonal {
-                p_diagonal_slots[c] = rowval.len();
-                rowval.push(c);
-            }
-            colptr.push(rowval.len());
-        }
-        let mut row_start = Vec::with_capacity(m);
-        for (r, row) in a_rows.iter().enumerate() {
-            row_start.push(rowval.len());
-            rowval.extend(row.iter().map(|&(c, _)| c));
-            rowval.push(n + r);
-            colptr.push(rowval.len());
-        }
-        let nnz = rowval.len();
-        let kkt = CscMatrix::new(n + m, n + m, colptr, rowval, vec![0.0; nnz]);
+        let kkt = SparseKkt::new(p_colptr.clone(), p_rowval.clone(), &a);
         WorkingSetQp {
             n,
             n_eq,
             p_colptr,
             p_rowval,
             a,
-            a_rows,
-            kkt_values: vec![0.0; nnz],
-            p_slots,
-            p_diagonal_slots,
-            row_start,
-            kkt: Some(kkt),
-            all_slots: (0..nnz).collect(),
-            factor: None,
+            kkt,
             working: vec![false; m],
             has_guess: false,
             tolerance,
@@ -266,114 +203,29 @@ impl WorkingSetQp {
             .fold(0.0, f64::max)
     }
 
-    /// Factors the KKT matrix of the current `W` and solves it with iterative refinement;
-    /// `None` when the factorisation fails.
+    /// Factors the KKT matrix of the current `W` and solves it (refined against the
+    /// unregularised system); `None` when the factorisation fails.
     fn solve_equality_qp(
         &mut self,
         p_values: &[f64],
         q: &[f64],
         b: &[f64],
     ) -> Option<(Vec<f64>, Vec<f64>)> {
-        let (n, m) = (self.n, self.a_rows.len());
-        // Values: P + δI, then per row its coefficients and −δ (in W) or zeros and −1 (not).
-        self.kkt_values.iter_mut().for_each(|v| *v = 0.0);
-        for (k, &slot) in self.p_slots.iter().enumerate() {
-            self.kkt_values[slot] = p_values[k];
-        }
-        for &slot in &self.p_diagonal_slots {
-            self.kkt_values[slot] += REGULARISATION;
-        }
-        for r in 0..m {
-            let start = self.row_start[r];
-            let row = &self.a_rows[r];
-            if self.in_working_set(r) {
-                for (k, &(_, v)) in row.iter().enumerate() {
-                    self.kkt_values[start + k] = v;
-                }
-                self.kkt_values[start + row.len()] = -REGULARISATION;
-            } else {
-                self.kkt_values[start + row.len()] = -1.0;
-            }
-        }
-        self.factor_current().ok()?;
+        let (n, m) = (self.n, self.kkt.n_rows());
+        let (n_eq, working) = (self.n_eq, &self.working);
+        let in_working_set = |r: usize| r < n_eq || working[r];
+        // A row in W with its coefficients and a zero diagonal; one outside with −1 alone.
+        let term = |r: usize| RowTerm {
+            coupled: in_working_set(r),
+            diagonal: if in_working_set(r) { 0.0 } else { 1.0 },
+        };
+        self.kkt.factor(p_values, term).ok()?;
         // Right-hand side [−q; b_W; 0].
         let mut rhs: Vec<f64> = q.iter().map(|v| -v).collect();
-        rhs.extend((0..m).map(|r| if self.in_working_set(r) { b[r] } else { 0.0 }));
-        let mut sol = rhs.clone();
-        self.factor
-            .as_mut()
-            .expect("factored above")
-            .solve(&mut sol);
-        let rhs_norm = linalg::norm_inf(&rhs).max(1.0);
-        for _ in 0..REFINEMENT_STEPS {
-            let mut residual = self.unregularised_residual(p_values, &rhs, &sol);
-            if linalg::norm_inf(&residual) <= 1e-15 * rhs_norm {
-                break;
-            }
-            let factor = self.factor.as_mut().expect("factored above");
-            factor.solve(&mut residual);
-            sol.iter_mut().zip(&residual).for_each(|(s, d)| *s += d);
-        }
-        if !sol.iter().all(|v| v.is_finite()) {
-            return None;
-        }
+        rhs.extend((0..m).map(|r| if in_working_set(r) { b[r] } else { 0.0 }));
+        let mut sol = self.kkt.solve(&rhs)?;
         let y = sol.split_off(n);
         Some((sol, y))
-    }
-
-    fn in_working_set(&self, r: usize) -> bool {
-        r < self.n_eq || self.working[r]
-    }
-
-    /// `rhs − K₀ [x; y]` with `K₀` the KKT matrix of `W` without the regularisation.
-    fn unregularised_residual(&self, p_values: &[f64], rhs: &[f64], sol: &[f64]) -> Vec<f64> {
-        let n = self.n;
-        let (x, y) = sol.split_at(n);
-        let mut out = rhs.to_vec();
-        let px = upper_symmetric_mul(&self.p_colptr, &self.p_rowval, p_values, x);
-        out[..n].iter_mut().zip(&px).for_each(|(o, v)| *o -= v);
-        for (r, row) in self.a_rows.iter().enumerate() {
-            if self.in_working_set(r) {
-                let mut ax = 0.0;
-                for &(c, v) in row {
-                    out[c] -= v * y[r];
-                    ax += v * x[c];
-                }
-                out[n + r] -= ax;
-            } else {
-                out[n + r] += y[r];
-            }
-        }
-        out
-    }
-
-    /// Numeric factorisation of the current values; the symbolic one at the first call.
-    fn factor_current(&mut self) -> Result<(), ()> {
-        if let Some(factor) = self.factor.as_mut() {
-            factor.update_values(&self.all_slots, &self.kkt_values);
-            return factor.refactor().map_err(|_| ());
-        }
-        let mut kkt = self.kkt.take().ok_or(())?;
-        kkt.nzval.copy_from_slice(&self.kkt_values);
-        let m = self.a_rows.len();
-        let mut signs = vec![1_i8; self.n];
-        signs.extend(std::iter::repeat_n(-1_i8, m));
-        let settings = QDLDLSettingsBuilder::default()
-            .Dsigns(signs)
-            .regularize_eps(1e-14)
-            .regularize_delta(1e-9)
-            .build()
-            .map_err(|_| ())?;
-        match QDLDLFactorisation::new(&kkt, Some(settings)) {
-            Ok(factor) => {
-                self.factor = Some(factor);
-                Ok(())
-            }
-            Err(_) => {
-                self.kkt = Some(kkt);
-                Err(())
-            }
-        }
     }
 }
 

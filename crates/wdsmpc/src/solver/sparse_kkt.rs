@@ -1,0 +1,277 @@
+//! A sparse symmetric KKT system over every row of a QP structure, factored with QDLDL.
+//!
+//! ```text
+//! [ P    Aᵀ_C ] [ x ]   [ r_x ]
+//! [ A_C  −D   ] [ y ] = [ r_y ]      (one column per row of A, coupled or not)
+//! ```
+//!
+//! A row in the coupled set `C` has its coefficients and `−D_r` on its diagonal; a row outside
+//! it has zero coefficients and its own diagonal only (`−1` makes its multiplier equal to
+//! `−r_y`). The pattern holds every row either way, so the AMD ordering and the symbolic
+//! analysis are done once per structure and each new `C` or `D` is a numeric refactorisation.
+//!
+//! The factorisation adds a static regularisation (`+δ` on `P`'s diagonal, `−δ` on the coupled
+//! rows) so that QDLDL never meets a zero pivot; iterative refinement against the exact system
+//! removes it. The working-set QP ([`super::working_set`]) couples its working set with
+//! `D = 0`; the interior-point method ([`super::interior_point`]) couples every row, with
+//! `D = 0` on the equalities and `D = s/z` on the inequalities.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::qdldl::{QDLDLFactorisation, QDLDLSettingsBuilder};
+
+use super::qp::Constraints;
+use super::working_set::upper_symmetric_mul;
+use crate::linalg;
+
+/// The static regularisation of the factorisation, removed by iterative refinement.
+const REGULARISATION: f64 = 1e-9;
+
+/// Refinement steps at most, per solve.
+const REFINEMENT_STEPS: usize = 4;
+
+/// How one row enters the system.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RowTerm {
+    /// Whether the row's coefficients are in the system.
+    pub coupled: bool,
+    /// The entry on its diagonal is `−diagonal`.
+    pub diagonal: f64,
+}
+
+/// The KKT system of `P` (upper triangle on a fixed CSC pattern) and the rows of `A`.
+pub struct SparseKkt {
+    n: usize,
+    p_colptr: Vec<usize>,
+    p_rowval: Vec<usize>,
+    /// The rows of `A` as `(column, value)` lists.
+    a_rows: Vec<Vec<(usize, f64)>>,
+    /// `P`'s values of the current factorisation (the refinement's target).
+    p_values: Vec<f64>,
+    /// How each row entered the current factorisation.
+    terms: Vec<RowTerm>,
+    /// KKT values (upper triangle CSC over `n + m`), rewritten at every factorisation.
+    values: Vec<f64>,
+    /// Slot in `values` of each entry of `P`'s pattern.
+    p_slots: Vec<usize>,
+    /// Slot of each variable's diagonal entry (added to the pattern where `P` has none).
+    p_diagonal_slots: Vec<usize>,
+    /// First slot of row `r`'s column (its coefficients, then its diagonal).
+    row_start: Vec<usize>,
+    /// The KKT pattern, until the first factorisation takes it.
+    pattern: Option<CscMatrix<f64>>,
+    /// `0, 1, …` over the values: every value is rewritten at each refactorisation.
+    all_slots: Vec<usize>,
+    factor: Option<QDLDLFactorisation<f64>>,
+}
+
+impl SparseKkt {
+    /// The system for `P` on the upper-triangle pattern `(p_colptr, p_rowval)` and the rows `a`.
+    pub fn new(p_colptr: Vec<usize>, p_rowval: Vec<usize>, a: &Constraints) -> Self {
+        let (n, m) = (a.a.n, a.a.m);
+        let mut a_rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); m];
+        for c in 0..n {
+            for k in a.a.colptr[c]..a.a.colptr[c + 1] {
+                a_rows[a.a.rowval[k]].push((c, a.a.nzval[k]));
+            }
+        }
+        // The pattern: P's columns (with a diagonal entry each), then one column per row.
+        let (mut colptr, mut rowval) = (vec![0], Vec::new());
+        let mut p_slots = vec![0; p_rowval.len()];
+        let mut p_diagonal_slots = vec![0; n];
+        for c in 0..n {
+            let mut has_diagonal = false;
+            for k in p_colptr[c]..p_colptr[c + 1] {
+                p_slots[k] = rowval.len();
+                if p_rowval[k] == c {
+                    has_diagonal = true;
+                    p_diagonal_slots[c] = rowval.len();
+                }
+                rowval.push(p_rowval[k]);
+            }
+            if !has_diagonal {
+                p_diagonal_slots[c] = rowval.len();
+                rowval.push(c);
+            }
+            colptr.push(rowval.len());
+        }
+        let mut row_start = Vec::with_capacity(m);
+        for (r, row) in a_rows.iter().enumerate() {
+            row_start.push(rowval.len());
+            rowval.extend(row.iter().map(|&(c, _)| c));
+            rowval.push(n + r);
+            colptr.push(rowval.len());
+        }
+        let nnz = rowval.len();
+        let pattern = CscMatrix::new(n + m, n + m, colptr, rowval, vec![0.0; nnz]);
+        let n_p = p_rowval.len();
+        SparseKkt {
+            n,
+            p_colptr,
+            p_rowval,
+            a_rows,
+            p_values: vec![0.0; n_p],
+            terms: vec![
+                RowTerm {
+                    coupled: false,
+                    diagonal: 1.0
+                };
+                m
+            ],
+            values: vec![0.0; nnz],
+            p_slots,
+            p_diagonal_slots,
+            row_start,
+            pattern: Some(pattern),
+            all_slots: (0..nnz).collect(),
+            factor: None,
+        }
+    }
+
+    pub fn n_rows(&self) -> usize {
+        self.a_rows.len()
+    }
+
+    /// The rows of `A` as `(column, value)` lists.
+    pub fn rows(&self) -> &[Vec<(usize, f64)>] {
+        &self.a_rows
+    }
+
+    /// Factors the system of `p_values` with row `r` entering as `term(r)`; `Err` when the
+    /// factorisation fails.
+    pub fn factor(&mut self, p_values: &[f64], term: impl Fn(usize) -> RowTerm) -> Result<(), ()> {
+        self.p_values.copy_from_slice(p_values);
+        self.values.iter_mut().for_each(|v| *v = 0.0);
+        for (k, &slot) in self.p_slots.iter().enumerate() {
+            self.values[slot] = p_values[k];
+        }
+        for &slot in &self.p_diagonal_slots {
+            self.values[slot] += REGULARISATION;
+        }
+        for r in 0..self.a_rows.len() {
+            let t = term(r);
+            self.terms[r] = t;
+            let start = self.row_start[r];
+            let row = &self.a_rows[r];
+            if t.coupled {
+                for (k, &(_, v)) in row.iter().enumerate() {
+                    self.values[start + k] = v;
+                }
+                self.values[start + row.len()] = -t.diagonal - REGULARISATION;
+            } else {
+                self.values[start + row.len()] = -t.diagonal;
+            }
+        }
+        self.factor_current()
+    }
+
+    /// Solves the last factored system for `rhs` (`n + m`), refined against the exact system;
+    /// `None` when the solution is not finite.
+    pub fn solve(&mut self, rhs: &[f64]) -> Option<Vec<f64>> {
+        let factor = self.factor.as_mut()?;
+        let mut sol = rhs.to_vec();
+        factor.solve(&mut sol);
+        let rhs_norm = linalg::norm_inf(rhs).max(1.0);
+        for _ in 0..REFINEMENT_STEPS {
+            let mut residual = self.exact_residual(rhs, &sol);
+            if linalg::norm_inf(&residual) <= 1e-15 * rhs_norm {
+                break;
+            }
+            let factor = self.factor.as_mut().expect("factored above");
+            factor.solve(&mut residual);
+            sol.iter_mut().zip(&residual).for_each(|(s, d)| *s += d);
+        }
+        sol.iter().all(|v| v.is_finite()).then_some(sol)
+    }
+
+    /// `rhs − K [x; y]` with `K` the system without the regularisation.
+    fn exact_residual(&self, rhs: &[f64], sol: &[f64]) -> Vec<f64> {
+        let n = self.n;
+        let (x, y) = sol.split_at(n);
+        let mut out = rhs.to_vec();
+        let px = upper_symmetric_mul(&self.p_colptr, &self.p_rowval, &self.p_values, x);
+        out[..n].iter_mut().zip(&px).for_each(|(o, v)| *o -= v);
+        for (r, row) in self.a_rows.iter().enumerate() {
+            let t = self.terms[r];
+            if t.coupled {
+                let mut ax = 0.0;
+                for &(c, v) in row {
+                    out[c] -= v * y[r];
+                    ax += v * x[c];
+                }
+                out[n + r] -= ax;
+            }
+            out[n + r] += t.diagonal * y[r];
+        }
+        out
+    }
+
+    /// Numeric factorisation of the current values; the symbolic one at the first call.
+    fn factor_current(&mut self) -> Result<(), ()> {
+        if let Some(factor) = self.factor.as_mut() {
+            factor.update_values(&self.all_slots, &self.values);
+            return factor.refactor().map_err(|_| ());
+        }
+        let mut kkt = self.pattern.take().ok_or(())?;
+        kkt.nzval.copy_from_slice(&self.values);
+        let mut signs = vec![1_i8; self.n];
+        signs.extend(std::iter::repeat_n(-1_i8, self.a_rows.len()));
+        let settings = QDLDLSettingsBuilder::default()
+            .Dsigns(signs)
+            .regularize_eps(1e-14)
+            .regularize_delta(1e-9)
+            .build()
+            .map_err(|_| ())?;
+        match QDLDLFactorisation::new(&kkt, Some(settings)) {
+            Ok(factor) => {
+                self.factor = Some(factor);
+                Ok(())
+            }
+            Err(_) => {
+                self.pattern = Some(kkt);
+                Err(())
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `P = [[2, 1], [1, 3]]`, rows `x₀ + x₁` (coupled, `D = 0.5`) and `x₀` (not coupled).
+    /// The system `[P Aᵀ; A −D]` with `A = [1 1]` and the second row `−1 · y₂ = r₂`, against a
+    /// direct solve by hand.
+    #[test]
+    fn solves_a_small_system_exactly() {
+        let rows = vec![vec![(0, 1.0), (1, 1.0)], vec![(0, 1.0)]];
+        let a = Constraints::from_rows(2, &rows);
+        // Upper triangle of P: column 0 (row 0), column 1 (rows 0, 1).
+        let mut kkt = SparseKkt::new(vec![0, 1, 3], vec![0, 0, 1], &a);
+        let term = |r: usize| RowTerm {
+            coupled: r == 0,
+            diagonal: if r == 0 { 0.5 } else { 1.0 },
+        };
+        kkt.factor(&[2.0, 1.0, 3.0], term).expect("factors");
+        let rhs = [1.0, 2.0, 3.0, 4.0];
+        let sol = kkt.solve(&rhs).expect("solves");
+        // By hand: 2x₀ + x₁ + y = 1, x₀ + 3x₁ + y = 2, x₀ + x₁ − 0.5y = 3, −y₂ = 4.
+        // Subtracting the first two: x₀ − 2x₁ = −1 → x₀ = 2x₁ − 1; then y = 3 − 5x₁ from the
+        // first and 3x₁ − 1 − 0.5(3 − 5x₁) = 3 gives 5.5x₁ = 5.5, x₁ = 1, x₀ = 1, y = −2.
+        let want = [1.0, 1.0, -2.0, -4.0];
+        for (got, want) in sol.iter().zip(want) {
+            assert!((got - want).abs() < 1e-12, "{sol:?}");
+        }
+        // A refactorisation with other values reuses the pattern.
+        kkt.factor(&[2.0, 1.0, 3.0], |_| RowTerm {
+            coupled: false,
+            diagonal: 1.0,
+        })
+        .expect("refactors");
+        let sol = kkt.solve(&rhs).expect("solves");
+        // Uncoupled rows: P x = [1, 2] → x = (0.2, 0.6), y = −[3, 4].
+        let want = [0.2, 0.6, -3.0, -4.0];
+        for (got, want) in sol.iter().zip(want) {
+            assert!((got - want).abs() < 1e-12, "{sol:?}");
+        }
+    }
+}
