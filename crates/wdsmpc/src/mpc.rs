@@ -378,6 +378,17 @@ impl Mpc {
                 let starts = distinct(starts_z.iter().map(|(p, z)| (*p, inst.point_of(s, z))));
                 let result = solve_starts(&starts, workspaces, threads, |(p, x0), ws| {
                     let mut problem = StagewiseSqp { s, inst: &inst, ws };
+                    if self.settings.method.interior_point() {
+                        let barrier = solver::interior_point::solve_from(
+                            &mut problem,
+                            x0,
+                            *p,
+                            &self.settings,
+                        );
+                        if barrier.status == SqpStatus::Converged {
+                            return barrier;
+                        }
+                    }
                     solver::solve_from(&mut problem, x0, *p, &self.settings)
                 });
                 let plan = Plan::new(

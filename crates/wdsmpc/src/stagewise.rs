@@ -34,10 +34,16 @@ use crate::model::{JunctionBalance, TankDynamics};
 use crate::mpc::{SlackPenalty, Weights};
 use crate::network::Network;
 use crate::ocp::{add_negative_curvature, ObjectiveParts, OcpData, OcpPump};
+use crate::solver::interior_point::BarrierProblem;
 use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome};
 use crate::solver::settings::{QpSettings, SqpSettings};
+use crate::solver::sparse_kkt::SparseKkt;
 use crate::solver::sqp::SqpProblem;
 use crate::solver::working_set::{upper_symmetric_mul, WorkingSetQp, WorkingSetStats};
+
+/// The interior-point method's KKT solves are refined to this relative residual: its steps need
+/// far less accuracy than the working set's final solution.
+const BARRIER_REFINEMENT: f64 = 1e-10;
 
 /// What a constraint row of the stage-wise OCP says (its right-hand side depends on it).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -95,6 +101,11 @@ pub struct StagewiseStructure {
     other_pattern: Vec<Vec<usize>>,
     /// Actuator → index in `pumps`.
     pump_of_input: Vec<Option<usize>>,
+    /// Per step and actuator (step-major), its lower and upper bound rows, if it has a free part.
+    bound_rows: Vec<Option<(usize, usize)>>,
+    /// Per row: whether it is a pump's flow bound, whose barrier term the interior-point
+    /// Hessian carries ([`BarrierProblem::condensed_rows`]).
+    pump_bound: Vec<bool>,
 }
 
 /// Offsets and right-hand side of one horizon.
@@ -183,6 +194,8 @@ impl StagewiseStructure {
             pump_pattern: Vec::new(),
             other_pattern: Vec::new(),
             pump_of_input,
+            bound_rows: vec![None; np * nu],
+            pump_bound: Vec::new(),
         };
         s.build_constraints();
         s.build_hessian_pattern();
@@ -252,6 +265,7 @@ impl StagewiseStructure {
                     .iter()
                     .map(|&(i, sji)| (self.b_col(i, a), sji))
                     .collect();
+                self.bound_rows[j * nu + a] = Some((rows.len(), rows.len() + 1));
                 rows.push(row.iter().map(|&(c, v)| (c, -v)).collect());
                 kinds.push(Row::InputLower { step: j, input: a });
                 rows.push(row);
@@ -276,6 +290,15 @@ impl StagewiseStructure {
             kinds.push(Row::SlackNonNegative);
         }
         self.constraints = Constraints::from_rows(self.n_x, &rows);
+        self.pump_bound = kinds
+            .iter()
+            .map(|k| match *k {
+                Row::InputLower { input, .. } | Row::InputUpper { input, .. } => {
+                    self.pump_of_input[input].is_some()
+                }
+                _ => false,
+            })
+            .collect();
         self.rows = kinds;
     }
 
@@ -406,6 +429,7 @@ impl StagewiseStructure {
                         settings.tolerance,
                     )
                 }),
+            barrier_kkt: None,
             p_values: vec![0.0; self.p_rowval.len()],
             block: Mat::zeros(self.n_blocks, self.n_blocks),
         }
@@ -424,6 +448,8 @@ pub struct StagewiseWorkspace {
     qp: ClarabelQp,
     /// The last QP's working set, tried before Clarabel (`qp.working_set`).
     guess: Option<WorkingSetQp>,
+    /// The interior-point method's KKT system, made at its first use.
+    barrier_kkt: Option<SparseKkt>,
     p_values: Vec<f64>,
     /// One `M_a` at a time.
     block: Mat,
@@ -558,11 +584,18 @@ impl StagewiseInstance {
 
     /// The QP Hessian's upper triangle at `x` on the structure's pattern (see the module doc
     /// for the convexification), written into `ws.p_values`.
+    ///
+    /// With `barrier` (one weight `y_r / s_r` per row, for the interior-point method), each
+    /// pump's block also carries the barrier terms `Σ_r w_r a_r a_rᵀ` of its own flow bounds,
+    /// and the convexification keeps the negative curvature as far as that sum stays positive
+    /// definite: near a bound the barrier's curvature makes room for the pump's, where the SQP
+    /// has to drop it.
     fn fill_hessian(
         &self,
         s: &StagewiseStructure,
         x: &[f64],
         regularization: f64,
+        barrier: Option<&[f64]>,
         ws: &mut StagewiseWorkspace,
     ) {
         let (nu, nb) = (s.n_inputs, s.n_blocks);
@@ -593,7 +626,16 @@ impl StagewiseInstance {
             for j in 0..s.horizon {
                 let q = u[j * nu + p.input];
                 let c = self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).d2;
-                let at_bound = (q - p.lo).abs().min((p.hi - q).abs()) <= 1e-6 * (p.hi - p.lo);
+                let at_bound = barrier.is_none()
+                    && (q - p.lo).abs().min((p.hi - q).abs()) <= 1e-6 * (p.hi - p.lo);
+                if let (Some(w), Some((lo, hi))) = (barrier, s.bound_rows[j * nu + p.input]) {
+                    let weight = w[lo] + w[hi];
+                    for &(i, si) in &s.s_terms[j] {
+                        for &(k, sk) in &s.s_terms[j] {
+                            ws.block[(i, k)] += weight * si * sk;
+                        }
+                    }
+                }
                 let target = if c > 0.0 {
                     &mut ws.block
                 } else if c < 0.0 && !at_bound {
@@ -608,7 +650,9 @@ impl StagewiseInstance {
                     }
                 }
             }
-            if any_negative {
+            if any_negative && barrier.is_some() {
+                keep_half_of_the_curvature(&mut ws.block, &negative);
+            } else if any_negative {
                 add_negative_curvature(&mut ws.block, &negative);
             }
             write(&mut ws.p_values, &ws.block, p.input, &s.pump_pattern);
@@ -636,7 +680,7 @@ impl StagewiseSqp<'_> {
     /// convexified Hessian [`SqpProblem::qp_step`] builds there.
     pub fn qp_model(&mut self, x: &[f64], g: &[f64], d: &[f64], settings: &SqpSettings) -> f64 {
         let (s, inst) = (self.s, self.inst);
-        inst.fill_hessian(s, x, settings.hessian_regularization, self.ws);
+        inst.fill_hessian(s, x, settings.hessian_regularization, None, self.ws);
         let bd = upper_symmetric_mul(&s.p_colptr, &s.p_rowval, &self.ws.p_values, d);
         linalg::dot(g, d) + 0.5 * linalg::dot(d, &bd)
     }
@@ -666,7 +710,7 @@ impl SqpProblem for StagewiseSqp<'_> {
     /// best; returns the step `x − x_k`.
     fn qp_step(&mut self, x: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome {
         let (s, inst) = (self.s, self.inst);
-        inst.fill_hessian(s, x, settings.hessian_regularization, self.ws);
+        inst.fill_hessian(s, x, settings.hessian_regularization, None, self.ws);
         let bx = upper_symmetric_mul(&s.p_colptr, &s.p_rowval, &self.ws.p_values, x);
         let q: Vec<f64> = g.iter().zip(&bx).map(|(g, b)| g - b).collect();
         let ws = &mut *self.ws;
@@ -686,5 +730,54 @@ impl SqpProblem for StagewiseSqp<'_> {
         };
         out.x.iter_mut().zip(x).for_each(|(d, x)| *d -= x);
         out
+    }
+}
+
+impl BarrierProblem for StagewiseSqp<'_> {
+    fn hessian(&mut self, x: &[f64], settings: &SqpSettings, barrier: &[f64]) -> Vec<f64> {
+        let reg = settings.hessian_regularization;
+        self.inst
+            .fill_hessian(self.s, x, reg, Some(barrier), self.ws);
+        self.ws.p_values.clone()
+    }
+    fn condensed_rows(&self) -> &[bool] {
+        &self.s.pump_bound
+    }
+    fn kkt(&mut self) -> &mut SparseKkt {
+        let s = self.s;
+        self.ws.barrier_kkt.get_or_insert_with(|| {
+            SparseKkt::new(
+                s.p_colptr.clone(),
+                s.p_rowval.clone(),
+                &s.constraints,
+                BARRIER_REFINEMENT,
+            )
+        })
+    }
+}
+
+/// Adds as much of the negative curvature `negative` to the positive definite `h` (all of it,
+/// else ½, ¼, ⅛ of it, else none) as leaves at least half of `h`'s curvature in every
+/// direction: `½ h + θ negative` positive definite. The interior-point method's rule; a margin
+/// this wide keeps its Newton steps within the region where the model holds.
+fn keep_half_of_the_curvature(h: &mut Mat, negative: &Mat) {
+    let n = h.rows();
+    let mut theta = 1.0;
+    let mut trial = h.clone();
+    for _ in 0..4 {
+        for i in 0..n {
+            for k in 0..n {
+                trial[(i, k)] = 0.5 * h[(i, k)] + theta * negative[(i, k)];
+            }
+        }
+        if linalg::is_positive_definite(&trial) {
+            for i in 0..n {
+                for k in 0..n {
+                    h[(i, k)] += theta * negative[(i, k)];
+                }
+            }
+            return;
+        }
+        theta *= 0.5;
     }
 }

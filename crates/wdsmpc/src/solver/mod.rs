@@ -8,6 +8,7 @@
 pub mod active_set;
 pub mod dense_ipm;
 pub mod info;
+pub mod interior_point;
 pub mod qp;
 pub mod result;
 pub mod settings;
@@ -19,7 +20,7 @@ pub mod workspace;
 pub use info::{SqpInfo, StartReport};
 pub use result::{SqpResult, SqpStatus};
 pub use settings::{
-    QpBackend, QpFormulation, QpSettings, SqpSettings, StartPoint, WorkingSetReuse,
+    NlpMethod, QpBackend, QpFormulation, QpSettings, SqpSettings, StartPoint, WorkingSetReuse,
 };
 pub use sqp::{solve, solve_from, CondensedSqp, SqpProblem};
 pub use workspace::SqpWorkspace;

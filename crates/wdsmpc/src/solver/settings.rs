@@ -198,7 +198,33 @@ pub struct SqpSettings {
     /// ... once the last step's solve took at least this long [ms]: on steps of a few
     /// milliseconds (the reference network's) threads cost more than they save.
     pub parallel_min_step_ms: f64,
+    /// How the stage-wise OCP is solved (the condensed one always by the SQP).
+    pub method: NlpMethod,
     pub qp: QpSettings,
+}
+
+/// The method for the stage-wise OCP.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum NlpMethod {
+    /// `interior-point` on the stage-wise OCP.
+    #[default]
+    Auto,
+    /// Sequential quadratic programming ([`super::sqp`]), the reference: one QP per iteration.
+    Sqp,
+    /// The primal–dual interior-point method on the nonlinear OCP ([`super::interior_point`]),
+    /// one factorisation per iteration; a start it does not converge from goes to the SQP.
+    InteriorPoint,
+}
+
+impl NlpMethod {
+    /// Whether the stage-wise OCP is solved by the interior-point method first.
+    pub fn interior_point(self) -> bool {
+        match self {
+            NlpMethod::Auto | NlpMethod::InteriorPoint => true,
+            NlpMethod::Sqp => false,
+        }
+    }
 }
 
 impl Default for SqpSettings {
@@ -208,6 +234,7 @@ impl Default for SqpSettings {
             extrapolation: true,
             parallel_starts: true,
             parallel_min_step_ms: 10.0,
+            method: NlpMethod::Auto,
             max_iterations: 50,
             max_backtracks: 30,
             armijo: 1e-4,

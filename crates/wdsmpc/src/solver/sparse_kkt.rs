@@ -29,6 +29,16 @@ const REGULARISATION: f64 = 1e-9;
 /// Refinement steps at most, per solve.
 const REFINEMENT_STEPS: usize = 4;
 
+/// QDLDL could not factor the system (a zero or non-finite pivot).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FactorisationFailed;
+
+impl std::fmt::Display for FactorisationFailed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("the sparse KKT factorisation failed")
+    }
+}
+
 /// How one row enters the system.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RowTerm {
@@ -62,11 +72,20 @@ pub struct SparseKkt {
     /// `0, 1, …` over the values: every value is rewritten at each refactorisation.
     all_slots: Vec<usize>,
     factor: Option<QDLDLFactorisation<f64>>,
+    /// Refinement stops once the residual is below this times the right-hand side's norm.
+    refinement_tolerance: f64,
 }
 
 impl SparseKkt {
-    /// The system for `P` on the upper-triangle pattern `(p_colptr, p_rowval)` and the rows `a`.
-    pub fn new(p_colptr: Vec<usize>, p_rowval: Vec<usize>, a: &Constraints) -> Self {
+    /// The system for `P` on the upper-triangle pattern `(p_colptr, p_rowval)` and the rows `a`,
+    /// each solve refined until its residual is below `refinement_tolerance` times the
+    /// right-hand side's norm (or for [`REFINEMENT_STEPS`] steps).
+    pub fn new(
+        p_colptr: Vec<usize>,
+        p_rowval: Vec<usize>,
+        a: &Constraints,
+        refinement_tolerance: f64,
+    ) -> Self {
         let (n, m) = (a.a.n, a.a.m);
         let mut a_rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); m];
         for c in 0..n {
@@ -124,6 +143,7 @@ impl SparseKkt {
             pattern: Some(pattern),
             all_slots: (0..nnz).collect(),
             factor: None,
+            refinement_tolerance,
         }
     }
 
@@ -138,7 +158,11 @@ impl SparseKkt {
 
     /// Factors the system of `p_values` with row `r` entering as `term(r)`; `Err` when the
     /// factorisation fails.
-    pub fn factor(&mut self, p_values: &[f64], term: impl Fn(usize) -> RowTerm) -> Result<(), ()> {
+    pub fn factor(
+        &mut self,
+        p_values: &[f64],
+        term: impl Fn(usize) -> RowTerm,
+    ) -> Result<(), FactorisationFailed> {
         self.p_values.copy_from_slice(p_values);
         self.values.iter_mut().for_each(|v| *v = 0.0);
         for (k, &slot) in self.p_slots.iter().enumerate() {
@@ -173,7 +197,7 @@ impl SparseKkt {
         let rhs_norm = linalg::norm_inf(rhs).max(1.0);
         for _ in 0..REFINEMENT_STEPS {
             let mut residual = self.exact_residual(rhs, &sol);
-            if linalg::norm_inf(&residual) <= 1e-15 * rhs_norm {
+            if linalg::norm_inf(&residual) <= self.refinement_tolerance * rhs_norm {
                 break;
             }
             let factor = self.factor.as_mut().expect("factored above");
@@ -206,12 +230,12 @@ impl SparseKkt {
     }
 
     /// Numeric factorisation of the current values; the symbolic one at the first call.
-    fn factor_current(&mut self) -> Result<(), ()> {
+    fn factor_current(&mut self) -> Result<(), FactorisationFailed> {
         if let Some(factor) = self.factor.as_mut() {
             factor.update_values(&self.all_slots, &self.values);
-            return factor.refactor().map_err(|_| ());
+            return factor.refactor().map_err(|_| FactorisationFailed);
         }
-        let mut kkt = self.pattern.take().ok_or(())?;
+        let mut kkt = self.pattern.take().ok_or(FactorisationFailed)?;
         kkt.nzval.copy_from_slice(&self.values);
         let mut signs = vec![1_i8; self.n];
         signs.extend(std::iter::repeat_n(-1_i8, self.a_rows.len()));
@@ -220,7 +244,7 @@ impl SparseKkt {
             .regularize_eps(1e-14)
             .regularize_delta(1e-9)
             .build()
-            .map_err(|_| ())?;
+            .map_err(|_| FactorisationFailed)?;
         match QDLDLFactorisation::new(&kkt, Some(settings)) {
             Ok(factor) => {
                 self.factor = Some(factor);
@@ -228,7 +252,7 @@ impl SparseKkt {
             }
             Err(_) => {
                 self.pattern = Some(kkt);
-                Err(())
+                Err(FactorisationFailed)
             }
         }
     }
@@ -246,7 +270,7 @@ mod tests {
         let rows = vec![vec![(0, 1.0), (1, 1.0)], vec![(0, 1.0)]];
         let a = Constraints::from_rows(2, &rows);
         // Upper triangle of P: column 0 (row 0), column 1 (rows 0, 1).
-        let mut kkt = SparseKkt::new(vec![0, 1, 3], vec![0, 0, 1], &a);
+        let mut kkt = SparseKkt::new(vec![0, 1, 3], vec![0, 0, 1], &a, 1e-15);
         let term = |r: usize| RowTerm {
             coupled: r == 0,
             diagonal: if r == 0 { 0.5 } else { 1.0 },

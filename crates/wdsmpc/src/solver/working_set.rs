@@ -89,7 +89,7 @@ impl WorkingSetQp {
         tolerance: f64,
     ) -> Self {
         let (n, m) = (a.a.n, a.a.m);
-        let kkt = SparseKkt::new(p_colptr.clone(), p_rowval.clone(), &a);
+        let kkt = SparseKkt::new(p_colptr.clone(), p_rowval.clone(), &a, 1e-15);
         WorkingSetQp {
             n,
             n_eq,

@@ -1,0 +1,375 @@
+//! A primal–dual interior-point method on the nonlinear OCP itself, for the stage-wise form.
+//!
+//! The SQP ([`super::sqp`]) solves one QP per iteration, and each QP takes an interior-point
+//! solve of its own: on large networks some 17 SQP iterations of 26 factorisations each. Here
+//! the barrier iteration runs on the nonlinear problem directly,
+//!
+//! ```text
+//! min f(x)  s.t.  A_E x = b_E,  A_I x + s = b_I,  s ≥ 0
+//! ```
+//!
+//! with one factorisation per iteration. Each iteration linearises the perturbed KKT conditions
+//! (`∇f + Aᵀy = 0`, the rows, `s_r y_r = σμ`) with the same convexified Hessian `B` as the SQP's
+//! QPs, and solves the symmetric system
+//!
+//! ```text
+//! [ B   Aᵀ ] [ dx ]   [ −(∇f + Aᵀy)              ]
+//! [ A  −D  ] [ dy ] = [ −r_p + (s∘y − σμ + c)/y  ]    D = 0 on A_E, s/y on A_I
+//! ```
+//!
+//! on the fixed pattern of [`SparseKkt`]: an affine (predictor) solve sets `σ` by Mehrotra's
+//! rule and a corrector with its second-order term `c = ds∘dy` follows, both on the same
+//! factorisation. The primal step is cut to the boundary and then to sufficient decrease of the
+//! merit `f − σμ Σ log s + ν ‖r_p‖₁`; the dual step is cut to the boundary alone.
+//!
+//! It stops on the SQP's own test ([`SqpProblem::kkt_residuals`] with `y` as the multipliers), so
+//! a converged result meets the same KKT tolerance. A start it does not converge from goes to the
+//! SQP ([`crate::mpc`]).
+
+use std::time::Instant;
+
+use super::info::{SqpInfo, StartReport};
+use super::qp::Constraints;
+use super::result::{SqpResult, SqpStatus};
+use super::settings::{SqpSettings, StartPoint};
+use super::sparse_kkt::{RowTerm, SparseKkt};
+use super::sqp::SqpProblem;
+use crate::linalg;
+
+/// Iterations allowed per start.
+pub const MAX_ITERATIONS: usize = 200;
+
+/// Fraction of the distance to the boundary a step may go.
+const TO_BOUNDARY: f64 = 0.995;
+
+/// Where the first iterate's slacks and multipliers start, relative to the row's scale. A
+/// start well inside (a tenth of each row's scale) rather than at the starting point's own
+/// active rows: on the Barcelona-size network it took fewer iterations and reached lower
+/// objectives than 1e-2 or 1e-3, whose iterates stay in the start's basin.
+const INITIAL_SLACK: f64 = 1e-1;
+
+/// The smallest centring parameter: Mehrotra's `σ = (μ_aff / μ)³` alone let the iterates reach
+/// the boundary too early on this nonconvex problem (steps cut to 1e-3 of their length).
+const SIGMA_MIN: f64 = 0.2;
+
+/// The barrier target's floor, relative to the stop test's complementarity.
+const MU_FLOOR: f64 = 1e-2;
+
+/// How far each multiplier may stray from `μ / s` (as in IPOPT's `κ_Σ`).
+const MULTIPLIER_SPREAD: f64 = 1e10;
+
+/// What the interior-point method needs beyond the SQP's problem: the convexified Hessian on a
+/// fixed pattern and the KKT system of that pattern.
+pub trait BarrierProblem: SqpProblem {
+    /// The upper triangle of the convexified Hessian at `x` on the pattern of [`Self::kkt`],
+    /// with the barrier terms `Σ_r w_r a_r a_rᵀ` of the [`Self::condensed_rows`] added
+    /// (`barrier[r] = y_r / s_r`).
+    fn hessian(&mut self, x: &[f64], settings: &SqpSettings, barrier: &[f64]) -> Vec<f64>;
+    /// The rows whose barrier term the Hessian carries; they are left out of the KKT system
+    /// and their step recovered from `dx`.
+    fn condensed_rows(&self) -> &[bool];
+    /// The KKT system of the Hessian's pattern and the rows, kept from solve to solve.
+    fn kkt(&mut self) -> &mut SparseKkt;
+}
+
+/// The iterate: `x`, the inequality slacks `s` and one multiplier per row (`s` and `y` are
+/// indexed by row; `s` is unused on the equality rows).
+struct Iterate {
+    x: Vec<f64>,
+    s: Vec<f64>,
+    y: Vec<f64>,
+}
+
+/// Runs the interior-point method from `x0`.
+pub fn solve_from(
+    p: &mut impl BarrierProblem,
+    x0: &[f64],
+    start: StartPoint,
+    settings: &SqpSettings,
+) -> SqpResult {
+    let clock = Instant::now();
+    let (a, b, n_eq) = p.rows();
+    let (a, b): (Constraints, Vec<f64>) = (a.clone(), b.to_vec());
+    let m = b.len();
+    let n_ineq = (m - n_eq).max(1) as f64;
+    let mut it = initial_iterate(&a, &b, n_eq, x0, &p.gradient(x0));
+    let mut info = SqpInfo::default();
+    let mut status = SqpStatus::MaxIterations;
+    let mut merit_weight: f64 = 0.0;
+    let mut kkt = p.kkt_residuals(&it.x, &it.y);
+    for _ in 0..MAX_ITERATIONS {
+        if kkt.max() <= settings.kkt_tolerance {
+            status = SqpStatus::Converged;
+            break;
+        }
+        info.iterations += 1;
+        let g = p.gradient(&it.x);
+        let condensed = p.condensed_rows().to_vec();
+        let weight: Vec<f64> = (0..m)
+            .map(|r| if r < n_eq { 0.0 } else { it.y[r] / it.s[r] })
+            .collect();
+        let hessian = p.hessian(&it.x, settings, &weight);
+        let ax = a.mul(&it.x);
+        let primal: Vec<f64> = (0..m)
+            .map(|r| ax[r] - b[r] + if r < n_eq { 0.0 } else { it.s[r] })
+            .collect();
+        let mut dual = a.tmul(&it.y);
+        dual.iter_mut().zip(&g).for_each(|(d, g)| *d += g);
+        let mu = (n_eq..m).map(|r| it.s[r] * it.y[r]).sum::<f64>() / n_ineq;
+        let diagonal = |r: usize| {
+            if r < n_eq {
+                0.0
+            } else {
+                it.s[r] / it.y[r]
+            }
+        };
+        let kkt_system = p.kkt();
+        if kkt_system
+            .factor(&hessian, |r| {
+                if condensed[r] {
+                    RowTerm {
+                        coupled: false,
+                        diagonal: 1.0,
+                    }
+                } else {
+                    RowTerm {
+                        coupled: true,
+                        diagonal: diagonal(r),
+                    }
+                }
+            })
+            .is_err()
+        {
+            status = SqpStatus::QpFailed;
+            info.message = Some("interior-point KKT factorisation failed".into());
+            break;
+        }
+        // Predictor: the Newton step towards μ = 0.
+        let Some(affine) = newton_step(
+            kkt_system,
+            &a,
+            &it,
+            &primal,
+            &dual,
+            (n_eq, &condensed, &weight),
+            |r| it.s[r],
+        ) else {
+            status = SqpStatus::QpFailed;
+            info.message = Some("interior-point step not finite".into());
+            break;
+        };
+        let alpha_p = to_boundary(&it.s[n_eq..], &affine.ds[n_eq..], 1.0);
+        let alpha_d = to_boundary(&it.y[n_eq..], &affine.dy[n_eq..], 1.0);
+        let mu_affine = (n_eq..m)
+            .map(|r| (it.s[r] + alpha_p * affine.ds[r]) * (it.y[r] + alpha_d * affine.dy[r]))
+            .sum::<f64>()
+            / n_ineq;
+        let sigma = (mu_affine / mu).clamp(0.0, 1.0).powi(3).max(SIGMA_MIN);
+        // No lower than the complementarity the stop test needs: below it the iterates only
+        // crowd the boundary while stationarity still converges.
+        let target =
+            (sigma * mu).max(MU_FLOOR * settings.kkt_tolerance * (1.0 + linalg::norm_inf(&g)));
+        // Corrector: towards σμ, with the predictor's second-order term.
+        let corrected = newton_step(
+            kkt_system,
+            &a,
+            &it,
+            &primal,
+            &dual,
+            (n_eq, &condensed, &weight),
+            |r| it.s[r] + (affine.ds[r] * affine.dy[r] - target) / it.y[r],
+        );
+        let corrected = corrected.filter(|step| descends(&g, step, &it.s, target, n_eq));
+        // Where the correction spoils descent, the plain Newton step towards σμ.
+        let corrected = corrected.or_else(|| {
+            newton_step(
+                kkt_system,
+                &a,
+                &it,
+                &primal,
+                &dual,
+                (n_eq, &condensed, &weight),
+                |r| it.s[r] - target / it.y[r],
+            )
+        });
+        let Some(step) = corrected else {
+            status = SqpStatus::QpFailed;
+            info.message = Some("interior-point step not finite".into());
+            break;
+        };
+        info.qp_iterations += 1;
+        let alpha_d = to_boundary(&it.y[n_eq..], &step.dy[n_eq..], TO_BOUNDARY);
+        let mut alpha_p = to_boundary(&it.s[n_eq..], &step.ds[n_eq..], TO_BOUNDARY);
+        // Sufficient decrease of the merit along the primal step.
+        let trial_y: Vec<f64> =
+            it.y.iter()
+                .zip(&step.dy)
+                .map(|(y, d)| y + alpha_d * d)
+                .collect();
+        merit_weight = merit_weight.max(1.1 * linalg::norm_inf(&trial_y));
+        let violation = violation_of(&primal);
+        let merit = |x: &[f64], s: &[f64], scale: f64| -> f64 {
+            let barrier: f64 = s[n_eq..].iter().map(|s| s.ln()).sum();
+            p.objective(x) - target * barrier + merit_weight * scale * violation
+        };
+        let phi0 = merit(&it.x, &it.s, 1.0);
+        let slope = linalg::dot(&g, &step.dx)
+            - target * (n_eq..m).map(|r| step.ds[r] / it.s[r]).sum::<f64>()
+            - merit_weight * violation;
+        let mut accepted = false;
+        for _ in 0..=settings.max_backtracks {
+            let x: Vec<f64> = axpy_new(&it.x, alpha_p, &step.dx);
+            let s: Vec<f64> = axpy_new(&it.s, alpha_p, &step.ds);
+            let phi = merit(&x, &s, 1.0 - alpha_p);
+            if phi.is_finite() && (slope >= 0.0 || phi <= phi0 + settings.armijo * alpha_p * slope)
+            {
+                it.x = x;
+                it.s = s;
+                accepted = true;
+                break;
+            }
+            alpha_p *= 0.5;
+        }
+        if !accepted {
+            status = SqpStatus::LineSearchFailed;
+            info.message = Some(format!(
+                "interior point: no sufficient decrease (directional derivative {slope:.3e})"
+            ));
+            break;
+        }
+        it.y = trial_y;
+        // Keep each multiplier within a factor of μ / s (the rows' s keep the equality's 0).
+        let mu_new = (n_eq..m).map(|r| it.s[r] * it.y[r]).sum::<f64>() / n_ineq;
+        for r in n_eq..m {
+            let central = mu_new / it.s[r];
+            it.y[r] = it.y[r].clamp(central / MULTIPLIER_SPREAD, central * MULTIPLIER_SPREAD);
+        }
+        kkt = p.kkt_residuals(&it.x, &it.y);
+    }
+    if status == SqpStatus::MaxIterations && kkt.max() <= settings.kkt_tolerance {
+        status = SqpStatus::Converged;
+    }
+    if !it.x.iter().all(|v| v.is_finite()) {
+        status = SqpStatus::QpFailed;
+        info.message = Some("non-finite iterate".into());
+    }
+    let parts = p.objective_parts(&it.x);
+    let violation = p.violation(&it.x);
+    info.solve_time_s = clock.elapsed().as_secs_f64();
+    info.starts.push(StartReport {
+        start,
+        status,
+        objective: parts.total(),
+        iterations: info.iterations,
+        kkt_residual: kkt.max(),
+    });
+    SqpResult {
+        status,
+        objective: parts.total(),
+        parts,
+        kkt,
+        violation,
+        start,
+        w: it.x,
+        y: it.y,
+        info,
+    }
+}
+
+/// `x0` with each slack at its row's distance to the bound, but at least [`INITIAL_SLACK`]
+/// of the row's scale, and each multiplier at the scale of the gradient over that slack's
+/// scale (so that `s_r y_r` starts alike on every row).
+fn initial_iterate(a: &Constraints, b: &[f64], n_eq: usize, x0: &[f64], g0: &[f64]) -> Iterate {
+    let ax = a.mul(x0);
+    let m = b.len();
+    let gscale = 1.0 + linalg::norm_inf(g0);
+    let mut s = vec![0.0; m];
+    let mut y = vec![0.0; m];
+    for r in n_eq..m {
+        let floor = INITIAL_SLACK * (1.0 + b[r].abs());
+        s[r] = (b[r] - ax[r]).max(floor);
+        y[r] = INITIAL_SLACK * gscale * floor / s[r];
+    }
+    Iterate {
+        x: x0.to_vec(),
+        s,
+        y,
+    }
+}
+
+/// A step in every part of the iterate.
+struct Step {
+    dx: Vec<f64>,
+    ds: Vec<f64>,
+    dy: Vec<f64>,
+}
+
+/// Solves the factored system for the step whose inequality rows aim at `s_r = aim(r)` in the
+/// linearised complementarity (`aim(r) = (s∘y − target + correction)_r / y_r`); `None` when the
+/// solve fails. `rows = (n_eq, condensed, weight)`: a condensed row is eliminated, its term
+/// `w_r a_r a_rᵀ` is in the Hessian, so its right-hand side moves into the `x` block and its
+/// `dy_r = w_r (a_r dx − rhs_r)` follows from `dx`.
+fn newton_step(
+    kkt: &mut SparseKkt,
+    a: &Constraints,
+    it: &Iterate,
+    primal: &[f64],
+    dual: &[f64],
+    rows: (usize, &[bool], &[f64]),
+    aim: impl Fn(usize) -> f64,
+) -> Option<Step> {
+    let (n_eq, condensed, weight) = rows;
+    let n = it.x.len();
+    let m = primal.len();
+    let row_rhs: Vec<f64> = (0..m)
+        .map(|r| {
+            if r < n_eq {
+                -primal[r]
+            } else {
+                -primal[r] + aim(r)
+            }
+        })
+        .collect();
+    let mut rhs: Vec<f64> = dual.iter().map(|d| -d).collect();
+    for (r, row) in kkt.rows().iter().enumerate().filter(|(r, _)| condensed[*r]) {
+        for &(c, v) in row {
+            rhs[c] += v * weight[r] * row_rhs[r];
+        }
+    }
+    rhs.extend((0..m).map(|r| if condensed[r] { 0.0 } else { row_rhs[r] }));
+    let mut sol = kkt.solve(&rhs)?;
+    let mut dy = sol.split_off(n);
+    let dx = sol;
+    let adx = a.mul(&dx);
+    for r in (0..m).filter(|&r| condensed[r]) {
+        dy[r] = weight[r] * (adx[r] - row_rhs[r]);
+    }
+    let ds = (0..m)
+        .map(|r| if r < n_eq { 0.0 } else { -primal[r] - adx[r] })
+        .collect();
+    Some(Step { dx, ds, dy })
+}
+
+/// The largest `α ≤ 1` with `v + α dv ≥ (1 − fraction) v`, i.e. `fraction` of the way to zero.
+fn to_boundary(v: &[f64], dv: &[f64], fraction: f64) -> f64 {
+    v.iter()
+        .zip(dv)
+        .filter(|(_, d)| **d < 0.0)
+        .map(|(v, d)| -fraction * v / d)
+        .fold(1.0, f64::min)
+}
+
+fn axpy_new(x: &[f64], alpha: f64, d: &[f64]) -> Vec<f64> {
+    x.iter().zip(d).map(|(x, d)| x + alpha * d).collect()
+}
+
+fn violation_of(primal: &[f64]) -> f64 {
+    primal.iter().map(|v| v.abs()).sum()
+}
+
+/// Whether `step` descends on the barrier part of the merit, `∇fᵀdx − target Σ ds_r / s_r < 0`
+/// (the violation term `−ν ‖r_p‖₁` only adds to the descent).
+fn descends(g: &[f64], step: &Step, s: &[f64], target: f64, n_eq: usize) -> bool {
+    let barrier: f64 = (n_eq..s.len()).map(|r| step.ds[r] / s[r]).sum();
+    linalg::dot(g, &step.dx) - target * barrier < 0.0
+}
