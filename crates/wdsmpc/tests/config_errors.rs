@@ -362,6 +362,13 @@ fn bad_solver_setting_is_rejected() {
         ),
         &["working_set", "yes", "auto", "on", "off"],
     );
+    rejects(
+        &edited(
+            "starts = [\"warm\", \"hold\"]",
+            "starts = [\"warm\", \"hold\"]\nmethod = \"newton\"",
+        ),
+        &["method", "newton", "sqp", "interior-point", "auto"],
+    );
 }
 
 #[test]

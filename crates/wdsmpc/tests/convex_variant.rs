@@ -14,7 +14,7 @@ use clarabel::solver::{
 use common::{convex_problem, ETA, HEAD_B, HEAD_C};
 use wdsmpc::mpc::Mpc;
 use wdsmpc::network::NodeRef;
-use wdsmpc::solver::QpFormulation;
+use wdsmpc::solver::{NlpMethod, QpFormulation};
 use wdsmpc::{Problem, Strategy};
 
 /// Triplet builder for an upper-triangular P and a constraint matrix.
@@ -200,10 +200,15 @@ fn sqp_equals_one_direct_qp_on_the_convex_variant() {
         (0usize, vec![2.8, 3.2], vec![40.0, 110.0, 90.0, 60.0]),
         (9, vec![1.3, 5.4], vec![0.0, 150.0, 200.0, 10.0]),
     ] {
-        for formulation in [QpFormulation::Lifted, QpFormulation::Stagewise] {
+        for (formulation, method) in [
+            (QpFormulation::Lifted, NlpMethod::Sqp),
+            (QpFormulation::Stagewise, NlpMethod::Sqp),
+            (QpFormulation::Stagewise, NlpMethod::InteriorPoint),
+        ] {
             let (direct_obj, direct_u) = direct_qp(&p, k, &h0, &u_prev);
             let mut controller = p.controller.clone();
             controller.solver.qp.formulation = formulation;
+            controller.solver.method = method;
             let mut mpc =
                 Mpc::new(&p.network, sc.sample_time_h, &controller, Strategy::None).unwrap();
             let data = mpc.data_at(sc, k, &h0, &u_prev).unwrap();
@@ -226,12 +231,14 @@ fn sqp_equals_one_direct_qp_on_the_convex_variant() {
                 max_diff < 1e-6 * 320.0,
                 "step {k} ({formulation:?}): inputs differ by {max_diff:e}"
             );
-            // A convex problem with an exact Hessian takes few iterations.
-            assert!(
-                step.result.info.iterations <= 3,
-                "iterations {}",
-                step.result.info.iterations
-            );
+            // A convex problem with an exact Hessian takes the SQP few iterations.
+            if method == NlpMethod::Sqp {
+                assert!(
+                    step.result.info.iterations <= 3,
+                    "iterations {}",
+                    step.result.info.iterations
+                );
+            }
         }
     }
 }

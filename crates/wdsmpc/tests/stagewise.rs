@@ -10,7 +10,7 @@ mod common;
 use proptest::prelude::*;
 use wdsmpc::mpc::Mpc;
 use wdsmpc::ocp::OcpData;
-use wdsmpc::solver::QpFormulation;
+use wdsmpc::solver::{NlpMethod, QpFormulation};
 use wdsmpc::{Problem, Strategy};
 
 fn controller(problem: &Problem, strategy: Strategy, formulation: QpFormulation) -> Mpc {
@@ -124,7 +124,11 @@ fn both_forms_agree_at_the_point_of_any_reduced_input() {
 proptest! {
     #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
 
-    /// On the convex variant the OCP has one minimiser: both forms must find it.
+    /// On the convex variant the OCP has one minimiser: both forms must find it, the condensed
+    /// one by the SQP and the stage-wise one by the interior-point method (`auto`). The KKT
+    /// tolerance is tight (1e-9): the SQP with its exact Hessian overshoots any tolerance, and
+    /// at the default 1e-6 the interior-point method stops up to ~1.5e-7 above the minimum in
+    /// objective (measured), as its stop test allows.
     #[test]
     fn both_forms_reach_the_same_plan_on_the_convex_variant(
         strategy in prop::sample::select(Strategy::ALL.to_vec()),
@@ -132,7 +136,8 @@ proptest! {
         fill in prop::collection::vec(0.0f64..1.0, 2),
         prev in prop::collection::vec(0.0f64..1.0, 4),
     ) {
-        let problem = common::convex_problem();
+        let mut problem = common::convex_problem();
+        problem.controller.solver.kkt_tolerance = 1e-9;
         let plans: Vec<_> = [QpFormulation::Lifted, QpFormulation::Stagewise]
             .into_iter()
             .map(|formulation| {
@@ -161,6 +166,8 @@ fn both_forms_give_the_same_closed_loop_on_a_generated_network() {
     let mut problem = common::generated_problem(4, 3);
     problem.controller.solver.kkt_tolerance = 1e-8;
     problem.controller.solver.qp.tolerance = 1e-11;
+    // The SQP on both forms (the interior-point method solves the stage-wise form alone).
+    problem.controller.solver.method = NlpMethod::Sqp;
     for strategy in [Strategy::None, Strategy::Idib] {
         let costs: Vec<f64> = [QpFormulation::Lifted, QpFormulation::Stagewise]
             .into_iter()
@@ -183,6 +190,7 @@ fn extrapolation_cuts_the_sqp_iterations_on_a_generated_network() {
         let mut controller = problem.controller.clone();
         controller.solver.extrapolation = extrapolation;
         controller.solver.qp.formulation = QpFormulation::Stagewise;
+        controller.solver.method = NlpMethod::Sqp;
         let sample = problem.scenario.sample_time_h;
         let mpc = Mpc::new(&problem.network, sample, &controller, Strategy::None).unwrap();
         let run = wdsmpc::sim::run_closed_loop_with(&problem, mpc, |_| {}).unwrap();

@@ -7,7 +7,7 @@ mod common;
 
 use proptest::prelude::*;
 use wdsmpc::mpc::Mpc;
-use wdsmpc::solver::{QpFormulation, SqpProblem, SqpSettings, WorkingSetReuse};
+use wdsmpc::solver::{NlpMethod, QpFormulation, SqpProblem, SqpSettings, WorkingSetReuse};
 use wdsmpc::stagewise::StagewiseSqp;
 use wdsmpc::{Problem, Strategy};
 
@@ -174,6 +174,8 @@ fn the_repeated_qp_is_mostly_solved_on_its_working_set() {
 fn the_closed_loop_is_the_same_with_and_without_working_sets() {
     let mut problem = common::generated_problem(8, 1);
     problem.controller.solver.kkt_tolerance = 1e-8;
+    // The working set serves the SQP's QPs.
+    problem.controller.solver.method = NlpMethod::Sqp;
     for strategy in [Strategy::None, Strategy::Idib] {
         let costs: Vec<f64> = [true, false]
             .into_iter()

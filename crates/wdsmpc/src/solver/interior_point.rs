@@ -35,6 +35,7 @@ use super::settings::{SqpSettings, StartPoint};
 use super::sparse_kkt::{RowTerm, SparseKkt};
 use super::sqp::SqpProblem;
 use crate::linalg;
+use crate::ocp::KktResiduals;
 
 /// Iterations allowed per start.
 pub const MAX_ITERATIONS: usize = 200;
@@ -52,7 +53,8 @@ const INITIAL_SLACK: f64 = 1e-1;
 /// the boundary too early on this nonconvex problem (steps cut to 1e-3 of their length).
 const SIGMA_MIN: f64 = 0.2;
 
-/// The barrier target's floor, relative to the stop test's complementarity.
+/// The barrier target's floor, relative to the duality gap the stop test allows per row
+/// ([`gap_allowed`]).
 const MU_FLOOR: f64 = 1e-2;
 
 /// How far each multiplier may stray from `μ / s` (as in IPOPT's `κ_Σ`).
@@ -81,8 +83,8 @@ struct Iterate {
 }
 
 /// Runs the interior-point method from `x0`.
-pub fn solve_from(
-    p: &mut impl BarrierProblem,
+pub fn solve_from<P: BarrierProblem>(
+    p: &mut P,
     x0: &[f64],
     start: StartPoint,
     settings: &SqpSettings,
@@ -97,13 +99,18 @@ pub fn solve_from(
     let mut status = SqpStatus::MaxIterations;
     let mut merit_weight: f64 = 0.0;
     let mut kkt = p.kkt_residuals(&it.x, &it.y);
+    let converged = |kkt: &KktResiduals, it: &Iterate, p: &P| {
+        kkt.max() <= settings.kkt_tolerance
+            && gap(it, n_eq) <= gap_allowed(p.objective(&it.x), settings.kkt_tolerance)
+    };
     for _ in 0..MAX_ITERATIONS {
-        if kkt.max() <= settings.kkt_tolerance {
+        if converged(&kkt, &it, p) {
             status = SqpStatus::Converged;
             break;
         }
         info.iterations += 1;
         let g = p.gradient(&it.x);
+        let floor = MU_FLOOR * gap_allowed(p.objective(&it.x), settings.kkt_tolerance) / n_ineq;
         let condensed = p.condensed_rows().to_vec();
         let weight: Vec<f64> = (0..m)
             .map(|r| if r < n_eq { 0.0 } else { it.y[r] / it.s[r] })
@@ -165,10 +172,9 @@ pub fn solve_from(
             .sum::<f64>()
             / n_ineq;
         let sigma = (mu_affine / mu).clamp(0.0, 1.0).powi(3).max(SIGMA_MIN);
-        // No lower than the complementarity the stop test needs: below it the iterates only
-        // crowd the boundary while stationarity still converges.
-        let target =
-            (sigma * mu).max(MU_FLOOR * settings.kkt_tolerance * (1.0 + linalg::norm_inf(&g)));
+        // No lower than the duality gap the stop test needs: below it the iterates only crowd
+        // the boundary while stationarity still converges.
+        let target = (sigma * mu).max(floor);
         // Corrector: towards σμ, with the predictor's second-order term.
         let corrected = newton_step(
             kkt_system,
@@ -246,7 +252,7 @@ pub fn solve_from(
         }
         kkt = p.kkt_residuals(&it.x, &it.y);
     }
-    if status == SqpStatus::MaxIterations && kkt.max() <= settings.kkt_tolerance {
+    if status == SqpStatus::MaxIterations && converged(&kkt, &it, p) {
         status = SqpStatus::Converged;
     }
     if !it.x.iter().all(|v| v.is_finite()) {
@@ -363,6 +369,19 @@ fn axpy_new(x: &[f64], alpha: f64, d: &[f64]) -> Vec<f64> {
     x.iter().zip(d).map(|(x, d)| x + alpha * d).collect()
 }
 
+/// The duality gap `Σ s_r y_r` over the inequality rows: how far the objective may be above the
+/// barrier problem's minimum.
+fn gap(it: &Iterate, n_eq: usize) -> f64 {
+    (n_eq..it.s.len()).map(|r| it.s[r] * it.y[r]).sum()
+}
+
+/// The duality gap a converged result may have: the KKT tolerance relative to the objective,
+/// so that the objective is within that of the optimum (besides the stop test's own residuals,
+/// which bound each row's `s_r y_r` but not their sum over thousands of rows).
+fn gap_allowed(objective: f64, tolerance: f64) -> f64 {
+    tolerance * (1.0 + objective.abs())
+}
+
 fn violation_of(primal: &[f64]) -> f64 {
     primal.iter().map(|v| v.abs()).sum()
 }
@@ -372,4 +391,100 @@ fn violation_of(primal: &[f64]) -> f64 {
 fn descends(g: &[f64], step: &Step, s: &[f64], target: f64, n_eq: usize) -> bool {
     let barrier: f64 = (n_eq..s.len()).map(|r| step.ds[r] / s[r]).sum();
     linalg::dot(g, &step.dx) - target * barrier < 0.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ocp::ObjectiveParts;
+    use crate::solver::qp::QpOutcome;
+
+    /// `min (x₀ − 3)² + (x₁ − 3)²` s.t. `x₀ + x₁ = 2`, `x₀ ≤ 0.5`, `−x₁ ≤ 0`. By hand: the
+    /// bound holds, `x = (0.5, 1.5)`; stationarity `2(x₀ − 3) + λ + μ = 0`, `2(x₁ − 3) + λ = 0`
+    /// gives `λ = 3` and `μ = 2`; `x₁ ≥ 0` is inactive. With `condense`, the bound's barrier
+    /// term sits in the Hessian and its row is left out of the KKT system.
+    struct HandProblem {
+        a: Constraints,
+        b: Vec<f64>,
+        condensed: Vec<bool>,
+        kkt: SparseKkt,
+    }
+
+    impl HandProblem {
+        fn new(condense: bool) -> Self {
+            let rows = vec![vec![(0, 1.0), (1, 1.0)], vec![(0, 1.0)], vec![(1, -1.0)]];
+            let a = Constraints::from_rows(2, &rows);
+            let kkt = SparseKkt::new(vec![0, 1, 2], vec![0, 1], &a, 1e-12);
+            HandProblem {
+                a,
+                b: vec![2.0, 0.5, 0.0],
+                condensed: vec![false, condense, false],
+                kkt,
+            }
+        }
+    }
+
+    impl SqpProblem for HandProblem {
+        fn rows(&self) -> (&Constraints, &[f64], usize) {
+            (&self.a, &self.b, 1)
+        }
+        fn objective_parts(&self, x: &[f64]) -> ObjectiveParts {
+            ObjectiveParts {
+                economic: (x[0] - 3.0).powi(2) + (x[1] - 3.0).powi(2),
+                ..ObjectiveParts::default()
+            }
+        }
+        fn gradient(&self, x: &[f64]) -> Vec<f64> {
+            vec![2.0 * (x[0] - 3.0), 2.0 * (x[1] - 3.0)]
+        }
+        fn qp_step(&mut self, _: &[f64], _: &[f64], _: &SqpSettings) -> QpOutcome {
+            unreachable!("the interior-point method solves no QP")
+        }
+    }
+
+    impl BarrierProblem for HandProblem {
+        fn hessian(&mut self, _: &[f64], _: &SqpSettings, barrier: &[f64]) -> Vec<f64> {
+            let carried = if self.condensed[1] { barrier[1] } else { 0.0 };
+            vec![2.0 + carried, 2.0]
+        }
+        fn condensed_rows(&self) -> &[bool] {
+            &self.condensed
+        }
+        fn kkt(&mut self) -> &mut SparseKkt {
+            &mut self.kkt
+        }
+    }
+
+    #[test]
+    fn reaches_the_hand_solution_with_and_without_the_condensed_row() {
+        let settings = SqpSettings {
+            kkt_tolerance: 1e-10,
+            ..SqpSettings::default()
+        };
+        for condense in [false, true] {
+            let mut p = HandProblem::new(condense);
+            // An infeasible start: the equality and the bound are both violated.
+            let r = solve_from(&mut p, &[3.0, 3.0], StartPoint::Warm, &settings);
+            assert_eq!(r.status, SqpStatus::Converged, "condense {condense}");
+            for (got, want) in r.w.iter().zip([0.5, 1.5]) {
+                assert!(
+                    (got - want).abs() < 1e-8,
+                    "condense {condense}: x {:?}",
+                    r.w
+                );
+            }
+            assert!((r.y[0] - 3.0).abs() < 1e-7, "λ {:?}", r.y);
+            assert!((r.y[1] - 2.0).abs() < 1e-7, "μ {:?}", r.y);
+            assert!(r.y[2].abs() < 1e-8, "inactive row {:?}", r.y);
+            assert!(r.info.iterations < 30, "iterations {}", r.info.iterations);
+        }
+    }
+
+    #[test]
+    fn the_step_to_the_boundary_keeps_a_fraction_of_each_distance() {
+        // v = (1, 2) moving by (−2, −1): zero at α = ½ and 2; 99.5 % of the way: α = 0.4975.
+        assert!((to_boundary(&[1.0, 2.0], &[-2.0, -1.0], 0.995) - 0.4975).abs() < 1e-15);
+        // Nothing decreasing: the full step.
+        assert_eq!(to_boundary(&[1.0], &[3.0], 0.995), 1.0);
+    }
 }
