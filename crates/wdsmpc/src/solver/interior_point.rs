@@ -98,29 +98,34 @@ pub fn solve_from<P: BarrierProblem>(
     let mut info = SqpInfo::default();
     let mut status = SqpStatus::MaxIterations;
     let mut merit_weight: f64 = 0.0;
-    let mut kkt = p.kkt_residuals(&it.x, &it.y);
-    let converged = |kkt: &KktResiduals, it: &Iterate, p: &P| {
-        kkt.max() <= settings.kkt_tolerance
-            && gap(it, n_eq) <= gap_allowed(p.objective(&it.x), settings.kkt_tolerance)
-    };
-    for _ in 0..MAX_ITERATIONS {
-        if converged(&kkt, &it, p) {
-            status = SqpStatus::Converged;
+    let mut kkt = KktResiduals::default();
+    let mut converged = false;
+    for _ in 0..=MAX_ITERATIONS {
+        // The SQP's stop test at the iterate, with `y` as the multipliers, and the duality gap.
+        let g = p.gradient(&it.x);
+        let objective = p.objective(&it.x);
+        let ax = a.mul(&it.x);
+        let mut dual = a.tmul(&it.y);
+        let residual: Vec<f64> = ax.iter().zip(&b).map(|(ax, b)| ax - b).collect();
+        kkt = KktResiduals::of(&g, &dual, &residual, &it.y, n_eq, &b);
+        let allowed = gap_allowed(objective, settings.kkt_tolerance);
+        if kkt.max() <= settings.kkt_tolerance && gap(&it, n_eq) <= allowed {
+            converged = true;
+            break;
+        }
+        if info.iterations == MAX_ITERATIONS {
             break;
         }
         info.iterations += 1;
-        let g = p.gradient(&it.x);
-        let floor = MU_FLOOR * gap_allowed(p.objective(&it.x), settings.kkt_tolerance) / n_ineq;
+        let floor = MU_FLOOR * allowed / n_ineq;
         let condensed = p.condensed_rows().to_vec();
         let weight: Vec<f64> = (0..m)
             .map(|r| if r < n_eq { 0.0 } else { it.y[r] / it.s[r] })
             .collect();
         let hessian = p.hessian(&it.x, settings, &weight);
-        let ax = a.mul(&it.x);
         let primal: Vec<f64> = (0..m)
-            .map(|r| ax[r] - b[r] + if r < n_eq { 0.0 } else { it.s[r] })
+            .map(|r| residual[r] + if r < n_eq { 0.0 } else { it.s[r] })
             .collect();
-        let mut dual = a.tmul(&it.y);
         dual.iter_mut().zip(&g).for_each(|(d, g)| *d += g);
         let mu = (n_eq..m).map(|r| it.s[r] * it.y[r]).sum::<f64>() / n_ineq;
         let diagonal = |r: usize| {
@@ -250,9 +255,8 @@ pub fn solve_from<P: BarrierProblem>(
             let central = mu_new / it.s[r];
             it.y[r] = it.y[r].clamp(central / MULTIPLIER_SPREAD, central * MULTIPLIER_SPREAD);
         }
-        kkt = p.kkt_residuals(&it.x, &it.y);
     }
-    if status == SqpStatus::MaxIterations && converged(&kkt, &it, p) {
+    if converged {
         status = SqpStatus::Converged;
     }
     if !it.x.iter().all(|v| v.is_finite()) {
