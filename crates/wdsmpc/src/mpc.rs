@@ -378,18 +378,20 @@ impl Mpc {
                 let starts = distinct(starts_z.iter().map(|(p, z)| (*p, inst.point_of(s, z))));
                 let result = solve_starts(&starts, workspaces, threads, |(p, x0), ws| {
                     let mut problem = StagewiseSqp { s, inst: &inst, ws };
-                    if self.settings.method.interior_point() {
-                        let barrier = solver::interior_point::solve_from(
-                            &mut problem,
-                            x0,
-                            *p,
-                            &self.settings,
-                        );
-                        if barrier.status == SqpStatus::Converged {
-                            return barrier;
-                        }
+                    if !self.settings.method.interior_point() {
+                        return solver::solve_from(&mut problem, x0, *p, &self.settings);
                     }
-                    solver::solve_from(&mut problem, x0, *p, &self.settings)
+                    let barrier =
+                        solver::interior_point::solve_from(&mut problem, x0, *p, &self.settings);
+                    if barrier.status == SqpStatus::Converged {
+                        return barrier;
+                    }
+                    // The SQP from the same start; the report keeps both attempts.
+                    let mut result = solver::solve_from(&mut problem, x0, *p, &self.settings);
+                    result.info.sqp_fallbacks += 1;
+                    result.info.iterations += barrier.info.iterations;
+                    result.info.starts.splice(0..0, barrier.info.starts);
+                    result
                 });
                 let plan = Plan::new(
                     &inst.data,

@@ -189,6 +189,7 @@ pub fn plan_json(
         "iterations": info.iterations,
         "qp_iterations": info.qp_iterations,
         "qp_rescues": info.qp_rescues,
+        "sqp_fallbacks": info.sqp_fallbacks,
         "kkt_residual": plan.kkt.max(),
         "kkt": plan.kkt,
         "objective": plan.objective,

@@ -7,6 +7,8 @@ use super::settings::StartPoint;
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct StartReport {
     pub start: StartPoint,
+    /// `"sqp"` or `"interior-point"`.
+    pub method: &'static str,
     pub status: SqpStatus,
     pub objective: f64,
     pub iterations: usize,
@@ -22,6 +24,8 @@ pub struct SqpInfo {
     pub qp_iterations: usize,
     /// QPs the chosen backend failed on and a second one solved.
     pub qp_rescues: usize,
+    /// Starts the interior-point method did not converge from, solved again by the SQP.
+    pub sqp_fallbacks: usize,
     /// Wall time of the whole solve [s].
     pub solve_time_s: f64,
     pub starts: Vec<StartReport>,

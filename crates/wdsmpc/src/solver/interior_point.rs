@@ -268,6 +268,7 @@ pub fn solve_from<P: BarrierProblem>(
     info.solve_time_s = clock.elapsed().as_secs_f64();
     info.starts.push(StartReport {
         start,
+        method: "interior-point",
         status,
         objective: parts.total(),
         iterations: info.iterations,

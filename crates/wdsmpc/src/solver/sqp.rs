@@ -225,6 +225,7 @@ pub fn solve_from(
     let violation = p.violation(&w);
     info.starts.push(StartReport {
         start,
+        method: "sqp",
         status,
         objective: parts.total(),
         iterations: info.iterations,
@@ -342,6 +343,7 @@ pub fn best_of(results: Vec<SqpResult>, solve_time_s: f64) -> SqpResult {
         total.iterations += r.info.iterations;
         total.qp_iterations += r.info.qp_iterations;
         total.qp_rescues += r.info.qp_rescues;
+        total.sqp_fallbacks += r.info.sqp_fallbacks;
         total.starts.extend(r.info.starts.iter().cloned());
         if total.message.is_none() {
             total.message.clone_from(&r.info.message);
