@@ -34,16 +34,12 @@ use crate::model::{JunctionBalance, TankDynamics};
 use crate::mpc::{SlackPenalty, Weights};
 use crate::network::Network;
 use crate::ocp::{add_negative_curvature, ObjectiveParts, OcpData, OcpPump};
-use crate::solver::interior_point::BarrierProblem;
+use crate::solver::interior_point::{BarrierProblem, BARRIER_REFINEMENT};
 use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome};
 use crate::solver::settings::{QpSettings, SqpSettings};
 use crate::solver::sparse_kkt::SparseKkt;
 use crate::solver::sqp::SqpProblem;
 use crate::solver::working_set::{upper_symmetric_mul, WorkingSetQp, WorkingSetStats};
-
-/// The interior-point method's KKT solves are refined to this relative residual: its steps need
-/// far less accuracy than the working set's final solution.
-const BARRIER_REFINEMENT: f64 = 1e-10;
 
 /// What a constraint row of the stage-wise OCP says (its right-hand side depends on it).
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -32,10 +32,17 @@ use super::info::{SqpInfo, StartReport};
 use super::qp::Constraints;
 use super::result::{SqpResult, SqpStatus};
 use super::settings::{SqpSettings, StartPoint};
-use super::sparse_kkt::{RowTerm, SparseKkt};
+use super::sparse_kkt::{Refinement, RowTerm, SparseKkt};
 use super::sqp::SqpProblem;
 use crate::linalg;
 use crate::ocp::KktResiduals;
+
+/// How the interior-point method's KKT solves are refined: its steps need far less accuracy
+/// than the working set's final solution.
+pub const BARRIER_REFINEMENT: Refinement = Refinement {
+    tolerance: 1e-10,
+    max_steps: 1,
+};
 
 /// Iterations allowed per start.
 pub const MAX_ITERATIONS: usize = 200;
@@ -248,6 +255,9 @@ pub fn solve_from<P: BarrierProblem>(
             ));
             break;
         }
+        if std::env::var("WDSMPC_TRACE2").is_ok() {
+            eprintln!("  it {:3} mu {:.2e} sigma {:.2e} ap {:.2e} ad {:.2e} |rd| {:.2e} |dx| {:.2e} slope {:.2e} viol {:.2e} kkt {:.2e} {:?}", info.iterations, mu, sigma, alpha_p, alpha_d, linalg::norm_inf(&dual), linalg::norm_inf(&step.dx), slope, violation, kkt.max(), start);
+        }
         it.y = trial_y;
         // Keep each multiplier within a factor of μ / s (the rows' s keep the equality's 0).
         let mu_new = (n_eq..m).map(|r| it.s[r] * it.y[r]).sum::<f64>() / n_ineq;
@@ -419,7 +429,7 @@ mod tests {
         fn new(condense: bool) -> Self {
             let rows = vec![vec![(0, 1.0), (1, 1.0)], vec![(0, 1.0)], vec![(1, -1.0)]];
             let a = Constraints::from_rows(2, &rows);
-            let kkt = SparseKkt::new(vec![0, 1, 2], vec![0, 1], &a, 1e-12);
+            let kkt = SparseKkt::new(vec![0, 1, 2], vec![0, 1], &a, BARRIER_REFINEMENT);
             HandProblem {
                 a,
                 b: vec![2.0, 0.5, 0.0],

@@ -26,9 +26,6 @@ use crate::linalg;
 /// The static regularisation of the factorisation, removed by iterative refinement.
 const REGULARISATION: f64 = 1e-9;
 
-/// Refinement steps at most, per solve.
-const REFINEMENT_STEPS: usize = 4;
-
 /// QDLDL could not factor the system (a zero or non-finite pivot).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FactorisationFailed;
@@ -37,6 +34,14 @@ impl std::fmt::Display for FactorisationFailed {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str("the sparse KKT factorisation failed")
     }
+}
+
+/// Iterative refinement of each solve against the unregularised system: at most `max_steps`
+/// steps, until the residual is below `tolerance` times the right-hand side's norm.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Refinement {
+    pub tolerance: f64,
+    pub max_steps: usize,
 }
 
 /// How one row enters the system.
@@ -72,19 +77,17 @@ pub struct SparseKkt {
     /// `0, 1, …` over the values: every value is rewritten at each refactorisation.
     all_slots: Vec<usize>,
     factor: Option<QDLDLFactorisation<f64>>,
-    /// Refinement stops once the residual is below this times the right-hand side's norm.
-    refinement_tolerance: f64,
+    refinement: Refinement,
 }
 
 impl SparseKkt {
     /// The system for `P` on the upper-triangle pattern `(p_colptr, p_rowval)` and the rows `a`,
-    /// each solve refined until its residual is below `refinement_tolerance` times the
-    /// right-hand side's norm (or for [`REFINEMENT_STEPS`] steps).
+    /// each solve refined as `refinement` says.
     pub fn new(
         p_colptr: Vec<usize>,
         p_rowval: Vec<usize>,
         a: &Constraints,
-        refinement_tolerance: f64,
+        refinement: Refinement,
     ) -> Self {
         let (n, m) = (a.a.n, a.a.m);
         let mut a_rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); m];
@@ -143,7 +146,7 @@ impl SparseKkt {
             pattern: Some(pattern),
             all_slots: (0..nnz).collect(),
             factor: None,
-            refinement_tolerance,
+            refinement,
         }
     }
 
@@ -195,9 +198,9 @@ impl SparseKkt {
         let mut sol = rhs.to_vec();
         factor.solve(&mut sol);
         let rhs_norm = linalg::norm_inf(rhs).max(1.0);
-        for _ in 0..REFINEMENT_STEPS {
+        for _ in 0..self.refinement.max_steps {
             let mut residual = self.exact_residual(rhs, &sol);
-            if linalg::norm_inf(&residual) <= self.refinement_tolerance * rhs_norm {
+            if linalg::norm_inf(&residual) <= self.refinement.tolerance * rhs_norm {
                 break;
             }
             let factor = self.factor.as_mut().expect("factored above");
@@ -270,7 +273,11 @@ mod tests {
         let rows = vec![vec![(0, 1.0), (1, 1.0)], vec![(0, 1.0)]];
         let a = Constraints::from_rows(2, &rows);
         // Upper triangle of P: column 0 (row 0), column 1 (rows 0, 1).
-        let mut kkt = SparseKkt::new(vec![0, 1, 3], vec![0, 0, 1], &a, 1e-15);
+        let refinement = Refinement {
+            tolerance: 1e-15,
+            max_steps: 4,
+        };
+        let mut kkt = SparseKkt::new(vec![0, 1, 3], vec![0, 0, 1], &a, refinement);
         let term = |r: usize| RowTerm {
             coupled: r == 0,
             diagonal: if r == 0 { 0.5 } else { 1.0 },

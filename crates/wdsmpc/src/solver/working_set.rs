@@ -19,7 +19,7 @@
 //! back as the next guess ([`WorkingSetQp::remember`]).
 
 use super::qp::{Constraints, QpOutcome, QpStatus};
-use super::sparse_kkt::{RowTerm, SparseKkt};
+use super::sparse_kkt::{Refinement, RowTerm, SparseKkt};
 use crate::linalg;
 
 /// Rounds of the active-set rule tried before the QP goes to the interior-point backend; each
@@ -32,6 +32,12 @@ const FULL_ROUNDS: usize = 3;
 /// Rows that may join or leave `W` in one round; more, and the guess is given up at once: the
 /// rule then tends to make the system singular (rows that cannot all hold together) or to wander.
 const MAX_CHANGES: usize = 40;
+
+/// The working set's solution is final: each solve is refined to rounding.
+const REFINEMENT: Refinement = Refinement {
+    tolerance: 1e-15,
+    max_steps: 4,
+};
 
 /// What the working-set solves did, summed since construction.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -89,7 +95,7 @@ impl WorkingSetQp {
         tolerance: f64,
     ) -> Self {
         let (n, m) = (a.a.n, a.a.m);
-        let kkt = SparseKkt::new(p_colptr.clone(), p_rowval.clone(), &a, 1e-15);
+        let kkt = SparseKkt::new(p_colptr.clone(), p_rowval.clone(), &a, REFINEMENT);
         WorkingSetQp {
             n,
             n_eq,
