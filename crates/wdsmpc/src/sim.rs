@@ -35,6 +35,8 @@ pub struct StepRecord {
     pub qp_iterations: usize,
     /// QPs the chosen backend failed on and a second one solved (see `solver::dense_ipm`).
     pub qp_rescues: usize,
+    /// Starts the interior-point method did not converge from (solved by the SQP instead).
+    pub sqp_fallbacks: usize,
     pub outcome: StepOutcome,
     /// KKT residual of the kept solution.
     pub kkt_residual: f64,
@@ -131,6 +133,7 @@ pub fn run_closed_loop_with(
             sqp_iterations: step.result.info.iterations,
             qp_iterations: step.result.info.qp_iterations,
             qp_rescues: step.result.info.qp_rescues,
+            sqp_fallbacks: step.result.info.sqp_fallbacks,
             kkt_residual: step.result.kkt.max(),
             mass_balance_residual_m3h: balance.residual(&u, &demands),
             plan_objective: step.plan.objective,

@@ -369,6 +369,13 @@ fn bad_solver_setting_is_rejected() {
         ),
         &["method", "newton", "sqp", "interior-point", "auto"],
     );
+    rejects(
+        &edited(
+            "starts = [\"warm\", \"hold\"]",
+            "starts = [\"warm\", \"hold\"]\ninterior_point_max_iterations = 0",
+        ),
+        &["interior_point_max_iterations", "0", ">= 1"],
+    );
 }
 
 #[test]

@@ -44,9 +44,6 @@ pub const BARRIER_REFINEMENT: Refinement = Refinement {
     max_steps: 1,
 };
 
-/// Iterations allowed per start.
-pub const MAX_ITERATIONS: usize = 200;
-
 /// Fraction of the distance to the boundary a step may go.
 const TO_BOUNDARY: f64 = 0.995;
 
@@ -107,7 +104,8 @@ pub fn solve_from<P: BarrierProblem>(
     let mut merit_weight: f64 = 0.0;
     let mut kkt = KktResiduals::default();
     let mut converged = false;
-    for _ in 0..=MAX_ITERATIONS {
+    let max_iterations = settings.interior_point_max_iterations;
+    for _ in 0..=max_iterations {
         // The SQP's stop test at the iterate, with `y` as the multipliers, and the duality gap.
         let g = p.gradient(&it.x);
         let objective = p.objective(&it.x);
@@ -120,7 +118,7 @@ pub fn solve_from<P: BarrierProblem>(
             converged = true;
             break;
         }
-        if info.iterations == MAX_ITERATIONS {
+        if info.iterations == max_iterations {
             break;
         }
         info.iterations += 1;

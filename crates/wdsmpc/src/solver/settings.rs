@@ -200,6 +200,9 @@ pub struct SqpSettings {
     pub parallel_min_step_ms: f64,
     /// How the stage-wise OCP is solved (the condensed one always by the SQP).
     pub method: NlpMethod,
+    /// Interior-point iterations allowed per start before it is handed to the SQP (on the
+    /// Barcelona-size network a start takes 40 to 130).
+    pub interior_point_max_iterations: usize,
     pub qp: QpSettings,
 }
 
@@ -235,6 +238,7 @@ impl Default for SqpSettings {
             parallel_starts: true,
             parallel_min_step_ms: 10.0,
             method: NlpMethod::Auto,
+            interior_point_max_iterations: 200,
             max_iterations: 50,
             max_backtracks: 30,
             armijo: 1e-4,
@@ -259,6 +263,13 @@ impl SqpSettings {
         }
         if self.max_iterations == 0 {
             return bad("max_iterations", "0".into(), "an integer >= 1");
+        }
+        if self.interior_point_max_iterations == 0 {
+            return bad(
+                "interior_point_max_iterations",
+                "0".into(),
+                "an integer >= 1",
+            );
         }
         if !(self.parallel_min_step_ms.is_finite() && self.parallel_min_step_ms >= 0.0) {
             return bad(
