@@ -1,30 +1,39 @@
 //! A primal–dual interior-point method on the nonlinear OCP itself, for the stage-wise form.
 //!
-//! The SQP ([`super::sqp`]) solves one QP per iteration, and each QP takes an interior-point
-//! solve of its own: on large networks some 17 SQP iterations of 26 factorisations each. Here
-//! the barrier iteration runs on the nonlinear problem directly,
+//! The SQP ([`super::sqp`]) solves one QP per iteration, and on large networks each QP is an
+//! interior-point solve of its own: on the Barcelona-size network some 17 SQP iterations of
+//! about 26 factorisations each per start and step. Here the barrier iteration runs on the
+//! nonlinear problem directly,
 //!
 //! ```text
 //! min f(x)  s.t.  A_E x = b_E,  A_I x + s = b_I,  s ≥ 0
 //! ```
 //!
-//! with one factorisation per iteration. Each iteration linearises the perturbed KKT conditions
-//! (`∇f + Aᵀy = 0`, the rows, `s_r y_r = σμ`) with the same convexified Hessian `B` as the SQP's
-//! QPs, and solves the symmetric system
+//! with one factorisation per iteration (40 to 130 iterations per start there). Each iteration
+//! linearises the perturbed KKT conditions (`∇f + Aᵀy = 0`, the rows, `s_r y_r = σμ`) and solves
+//! the symmetric system
 //!
 //! ```text
 //! [ B   Aᵀ ] [ dx ]   [ −(∇f + Aᵀy)              ]
 //! [ A  −D  ] [ dy ] = [ −r_p + (s∘y − σμ + c)/y  ]    D = 0 on A_E, s/y on A_I
 //! ```
 //!
-//! on the fixed pattern of [`SparseKkt`]: an affine (predictor) solve sets `σ` by Mehrotra's
-//! rule and a corrector with its second-order term `c = ds∘dy` follows, both on the same
-//! factorisation. The primal step is cut to the boundary and then to sufficient decrease of the
-//! merit `f − σμ Σ log s + ν ‖r_p‖₁`; the dual step is cut to the boundary alone.
+//! on the fixed pattern of [`SparseKkt`] (one ordering and symbolic analysis per structure).
 //!
-//! It stops on the SQP's own test ([`SqpProblem::kkt_residuals`] with `y` as the multipliers), so
-//! a converged result meets the same KKT tolerance. A start it does not converge from goes to the
-//! SQP ([`crate::mpc`]).
+//! - **The Hessian.** `B` is the objective's Hessian with the barrier terms `(y/s) a aᵀ` of the
+//!   problem's [`BarrierProblem::condensed_rows`] added, those rows being left out of the system
+//!   (their `dy` follows from `dx`). In the stage-wise OCP these are the pumps' flow bounds, so
+//!   each pump's block is convexified together with its own barrier: near a bound the barrier's
+//!   curvature makes room for the pump's negative curvature, which the SQP has to drop.
+//! - **The step.** A predictor (towards `μ = 0`) sets `σ = (μ_aff/μ)³` (at least
+//!   [`SIGMA_MIN`]) by Mehrotra's rule; a corrector with the second-order term `c = ds∘dy`
+//!   follows on the same factorisation, or the plain Newton step towards `σμ` where the
+//!   correction spoils descent. The primal step is cut to the boundary and then to sufficient
+//!   decrease of the merit `f − σμ Σ log s + ν ‖r_p‖₁`; the dual step to the boundary alone.
+//! - **The stop test** is the SQP's own ([`KktResiduals`] with `y` as the multipliers), so a
+//!   converged result meets the same KKT tolerance, and also the duality gap `Σ s_r y_r` within
+//!   the tolerance relative to the objective ([`gap_allowed`]). A start it does not converge from
+//!   goes to the SQP ([`crate::mpc`]).
 
 use std::time::Instant;
 
@@ -252,9 +261,6 @@ pub fn solve_from<P: BarrierProblem>(
                 "interior point: no sufficient decrease (directional derivative {slope:.3e})"
             ));
             break;
-        }
-        if std::env::var("WDSMPC_TRACE2").is_ok() {
-            eprintln!("  it {:3} mu {:.2e} sigma {:.2e} ap {:.2e} ad {:.2e} |rd| {:.2e} |dx| {:.2e} slope {:.2e} viol {:.2e} kkt {:.2e} {:?}", info.iterations, mu, sigma, alpha_p, alpha_d, linalg::norm_inf(&dual), linalg::norm_inf(&step.dx), slope, violation, kkt.max(), start);
         }
         it.y = trial_y;
         // Keep each multiplier within a factor of μ / s (the rows' s keep the equality's 0).
