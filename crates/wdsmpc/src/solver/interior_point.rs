@@ -26,13 +26,13 @@
 //!   each pump's block is convexified together with its own barrier: near a bound the barrier's
 //!   curvature makes room for the pump's negative curvature, which the SQP has to drop.
 //! - **The step.** A predictor (towards `μ = 0`) sets `σ = (μ_aff/μ)³` (at least
-//!   [`SIGMA_MIN`]) by Mehrotra's rule; a corrector with the second-order term `c = ds∘dy`
+//!   `SIGMA_MIN`) by Mehrotra's rule; a corrector with the second-order term `c = ds∘dy`
 //!   follows on the same factorisation, or the plain Newton step towards `σμ` where the
 //!   correction spoils descent. The primal step is cut to the boundary and then to sufficient
 //!   decrease of the merit `f − σμ Σ log s + ν ‖r_p‖₁`; the dual step to the boundary alone.
 //! - **The stop test** is the SQP's own ([`KktResiduals`] with `y` as the multipliers), so a
 //!   converged result meets the same KKT tolerance, and also the duality gap `Σ s_r y_r` within
-//!   the tolerance relative to the objective ([`gap_allowed`]). A start it does not converge from
+//!   the tolerance relative to the objective (`gap_allowed`). A start it does not converge from
 //!   goes to the SQP ([`crate::mpc`]).
 
 use std::time::Instant;
@@ -67,7 +67,7 @@ const INITIAL_SLACK: f64 = 1e-1;
 const SIGMA_MIN: f64 = 0.2;
 
 /// The barrier target's floor, relative to the duality gap the stop test allows per row
-/// ([`gap_allowed`]).
+/// (`gap_allowed`).
 const MU_FLOOR: f64 = 1e-2;
 
 /// How far each multiplier may stray from `μ / s` (as in IPOPT's `κ_Σ`).
