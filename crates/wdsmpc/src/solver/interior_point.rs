@@ -37,12 +37,12 @@
 
 use std::time::Instant;
 
-use super::info::{SqpInfo, StartReport};
+use super::info::SqpInfo;
 use super::qp::Constraints;
 use super::result::{SqpResult, SqpStatus};
 use super::settings::{SqpSettings, StartPoint};
 use super::sparse_kkt::{Refinement, RowTerm, SparseKkt};
-use super::sqp::SqpProblem;
+use super::sqp::{finish, SolveEnd, SqpProblem};
 use crate::linalg;
 use crate::ocp::KktResiduals;
 
@@ -170,16 +170,19 @@ pub fn solve_from<P: BarrierProblem>(
             info.message = Some("interior-point KKT factorisation failed".into());
             break;
         }
+        let mut newton = |aim: &dyn Fn(usize) -> f64| {
+            newton_step(
+                &mut *kkt_system,
+                &a,
+                &it,
+                &primal,
+                &dual,
+                (n_eq, &condensed, &weight),
+                aim,
+            )
+        };
         // Predictor: the Newton step towards μ = 0.
-        let Some(affine) = newton_step(
-            kkt_system,
-            &a,
-            &it,
-            &primal,
-            &dual,
-            (n_eq, &condensed, &weight),
-            |r| it.s[r],
-        ) else {
+        let Some(affine) = newton(&|r| it.s[r]) else {
             status = SqpStatus::QpFailed;
             info.message = Some("interior-point step not finite".into());
             break;
@@ -194,29 +197,11 @@ pub fn solve_from<P: BarrierProblem>(
         // No lower than the duality gap the stop test needs: below it the iterates only crowd
         // the boundary while stationarity still converges.
         let target = (sigma * mu).max(floor);
-        // Corrector: towards σμ, with the predictor's second-order term.
-        let corrected = newton_step(
-            kkt_system,
-            &a,
-            &it,
-            &primal,
-            &dual,
-            (n_eq, &condensed, &weight),
-            |r| it.s[r] + (affine.ds[r] * affine.dy[r] - target) / it.y[r],
-        );
-        let corrected = corrected.filter(|step| descends(&g, step, &it.s, target, n_eq));
-        // Where the correction spoils descent, the plain Newton step towards σμ.
-        let corrected = corrected.or_else(|| {
-            newton_step(
-                kkt_system,
-                &a,
-                &it,
-                &primal,
-                &dual,
-                (n_eq, &condensed, &weight),
-                |r| it.s[r] - target / it.y[r],
-            )
-        });
+        // Corrector: towards σμ, with the predictor's second-order term; where the correction
+        // spoils descent, the plain Newton step towards σμ.
+        let corrected = newton(&|r| it.s[r] + (affine.ds[r] * affine.dy[r] - target) / it.y[r])
+            .filter(|step| descends(&g, step, &it.s, target, n_eq))
+            .or_else(|| newton(&|r| it.s[r] - target / it.y[r]));
         let Some(step) = corrected else {
             status = SqpStatus::QpFailed;
             info.message = Some("interior-point step not finite".into());
@@ -277,28 +262,14 @@ pub fn solve_from<P: BarrierProblem>(
         status = SqpStatus::QpFailed;
         info.message = Some("non-finite iterate".into());
     }
-    let parts = p.objective_parts(&it.x);
-    let violation = p.violation(&it.x);
     info.solve_time_s = clock.elapsed().as_secs_f64();
-    info.starts.push(StartReport {
+    let end = SolveEnd {
+        status,
+        kkt,
         start,
         method: "interior-point",
-        status,
-        objective: parts.total(),
-        iterations: info.iterations,
-        kkt_residual: kkt.max(),
-    });
-    SqpResult {
-        status,
-        objective: parts.total(),
-        parts,
-        kkt,
-        violation,
-        start,
-        w: it.x,
-        y: it.y,
-        info,
-    }
+    };
+    finish(p, it.x, it.y, end, info)
 }
 
 /// `x0` with each slack at its row's distance to the bound, but at least [`INITIAL_SLACK`]

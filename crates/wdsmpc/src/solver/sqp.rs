@@ -221,23 +221,50 @@ pub fn solve_from(
         status = SqpStatus::QpFailed;
         info.message = Some("non-finite iterate".into());
     }
+    let end = SolveEnd {
+        status,
+        kkt,
+        start,
+        method: "sqp",
+    };
+    finish(p, w, y, end, info)
+}
+
+/// How a solve from one start ended, for [`finish`].
+pub(crate) struct SolveEnd {
+    pub status: SqpStatus,
+    pub kkt: KktResiduals,
+    pub start: StartPoint,
+    /// `"sqp"` or `"interior-point"`.
+    pub method: &'static str,
+}
+
+/// The result of a solve from one start ending at `(w, y)`: its objective and violation, and
+/// its report added to `info`.
+pub(crate) fn finish(
+    p: &impl SqpProblem,
+    w: Vec<f64>,
+    y: Vec<f64>,
+    end: SolveEnd,
+    mut info: SqpInfo,
+) -> SqpResult {
     let parts = p.objective_parts(&w);
     let violation = p.violation(&w);
     info.starts.push(StartReport {
-        start,
-        method: "sqp",
-        status,
+        start: end.start,
+        method: end.method,
+        status: end.status,
         objective: parts.total(),
         iterations: info.iterations,
-        kkt_residual: kkt.max(),
+        kkt_residual: end.kkt.max(),
     });
     SqpResult {
-        status,
+        status: end.status,
         objective: parts.total(),
         parts,
-        kkt,
+        kkt: end.kkt,
         violation,
-        start,
+        start: end.start,
         w,
         y,
         info,
