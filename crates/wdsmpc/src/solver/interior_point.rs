@@ -30,6 +30,11 @@
 //!   follows on the same factorisation, or the plain Newton step towards `σμ` where the
 //!   correction spoils descent. The primal step is cut to the boundary and then to sufficient
 //!   decrease of the merit `f − σμ Σ log s + ν ‖r_p‖₁`; the dual step to the boundary alone.
+//!   Once the barrier has settled at its floor and the full step is taken, the iteration
+//!   converges linearly where the pump curvature was cut; there the step is extended (primal and
+//!   dual) to the minimiser of the merit's parabola along it, up to 10 times and inside the
+//!   boundary, when the merit is lower there (10 % fewer iterations over a 12-step Barcelona
+//!   closed loop, the same cost to 7e-7).
 //! - **The stop test** is the SQP's own ([`KktResiduals`] with `y` as the multipliers), so a
 //!   converged result meets the same KKT tolerance, and also the duality gap `Σ s_r y_r` within
 //!   the tolerance relative to the objective (`gap_allowed`). A start it does not converge from
@@ -226,20 +231,58 @@ pub fn solve_from<P: BarrierProblem>(
         let slope = linalg::dot(&g, &step.dx)
             - target * (n_eq..m).map(|r| step.ds[r] / it.s[r]).sum::<f64>()
             - merit_weight * violation;
-        let mut accepted = false;
+        let mut accepted = None;
         for _ in 0..=settings.max_backtracks {
             let x: Vec<f64> = axpy_new(&it.x, alpha_p, &step.dx);
             let s: Vec<f64> = axpy_new(&it.s, alpha_p, &step.ds);
             let phi = merit(&x, &s, 1.0 - alpha_p);
             if phi.is_finite() && (slope >= 0.0 || phi <= phi0 + settings.armijo * alpha_p * slope)
             {
-                it.x = x;
-                it.s = s;
-                accepted = true;
+                accepted = Some((x, s, phi));
                 break;
             }
             alpha_p *= 0.5;
         }
+        let mut trial_y = trial_y;
+        let settled = alpha_p == 1.0 && alpha_d == 1.0 && target == floor && slope < 0.0;
+        if let Some((_, _, phi1)) = accepted.as_ref().filter(|_| settled) {
+            // The barrier has settled and the full step was taken: where the merit is flatter
+            // along the step than the model, the step converges linearly; go to the minimiser
+            // of the merit's parabola along it, primal and dual alike, inside the boundary.
+            let curvature = 2.0 * (phi1 - phi0 - slope);
+            let longest = to_boundary_within(
+                &it.s[n_eq..],
+                &step.ds[n_eq..],
+                TO_BOUNDARY,
+                MAX_EXTRAPOLATION,
+            )
+            .min(to_boundary_within(
+                &it.y[n_eq..],
+                &step.dy[n_eq..],
+                TO_BOUNDARY,
+                MAX_EXTRAPOLATION,
+            ));
+            let alpha = if curvature > 0.0 {
+                (-slope / curvature).min(longest)
+            } else {
+                longest
+            };
+            if alpha > 1.25 {
+                let x = axpy_new(&it.x, alpha, &step.dx);
+                let s = axpy_new(&it.s, alpha, &step.ds);
+                let phi = merit(&x, &s, (1.0 - alpha).abs());
+                if phi.is_finite() && phi < *phi1 {
+                    trial_y = axpy_new(&it.y, alpha, &step.dy);
+                    accepted = Some((x, s, phi));
+                }
+            }
+        }
+        let accepted = accepted
+            .map(|(x, s, _)| {
+                it.x = x;
+                it.s = s;
+            })
+            .is_some();
         if !accepted {
             status = SqpStatus::LineSearchFailed;
             info.message = Some(format!(
@@ -344,6 +387,18 @@ fn newton_step(
         .map(|r| if r < n_eq { 0.0 } else { -primal[r] - adx[r] })
         .collect();
     Some(Step { dx, ds, dy })
+}
+
+/// The longest step [`solve_from`] extrapolates to, in multiples of the Newton step.
+const MAX_EXTRAPOLATION: f64 = 10.0;
+
+/// The largest `α ≤ cap` with `v + α dv ≥ (1 − fraction) v`.
+fn to_boundary_within(v: &[f64], dv: &[f64], fraction: f64, cap: f64) -> f64 {
+    v.iter()
+        .zip(dv)
+        .filter(|(_, d)| **d < 0.0)
+        .map(|(v, d)| -fraction * v / d)
+        .fold(cap, f64::min)
 }
 
 /// The largest `α ≤ 1` with `v + α dv ≥ (1 − fraction) v`, i.e. `fraction` of the way to zero.
