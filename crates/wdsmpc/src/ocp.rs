@@ -57,9 +57,8 @@ impl OcpPump {
 pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat) {
     let n = h.rows();
     let margin = |h: &Mat, i: usize| 1e-9 * (1.0 + h[(i, i)].abs());
-    let mut theta = 1.0;
-    let mut trial = h.clone();
-    for _ in 0..4 {
+    let with_fraction = |theta: f64| {
+        let mut trial = h.clone();
         for i in 0..n {
             for k in 0..n {
                 trial[(i, k)] = h[(i, k)] + theta * negative[(i, k)];
@@ -68,15 +67,30 @@ pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat) {
         for i in 0..n {
             trial[(i, i)] -= margin(h, i);
         }
-        if linalg::is_positive_definite(&trial) {
-            for i in 0..n {
-                trial[(i, i)] += margin(h, i);
-            }
-            std::mem::swap(h, &mut trial);
-            return;
+        trial
+    };
+    let Some(theta) = largest_fraction(|theta| linalg::is_positive_definite(&with_fraction(theta)))
+    else {
+        return;
+    };
+    let mut trial = with_fraction(theta);
+    for i in 0..n {
+        trial[(i, i)] += margin(h, i);
+    }
+    *h = trial;
+}
+
+/// The largest of `θ = 1, ½, ¼, ⅛` that `accepts`, if any: how much of a negative curvature a
+/// convexification keeps.
+pub(crate) fn largest_fraction(mut accepts: impl FnMut(f64) -> bool) -> Option<f64> {
+    let mut theta = 1.0;
+    for _ in 0..4 {
+        if accepts(theta) {
+            return Some(theta);
         }
         theta *= 0.5;
     }
+    None
 }
 
 /// What a constraint row bounds.

@@ -33,7 +33,7 @@ use crate::linalg::{self, Mat};
 use crate::model::{JunctionBalance, TankDynamics};
 use crate::mpc::{SlackPenalty, Weights};
 use crate::network::Network;
-use crate::ocp::{add_negative_curvature, ObjectiveParts, OcpData, OcpPump};
+use crate::ocp::{add_negative_curvature, largest_fraction, ObjectiveParts, OcpData, OcpPump};
 use crate::solver::interior_point::{BarrierProblem, BARRIER_REFINEMENT};
 use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome};
 use crate::solver::settings::{QpSettings, SqpSettings};
@@ -758,22 +758,20 @@ impl BarrierProblem for StagewiseSqp<'_> {
 /// this wide keeps its Newton steps within the region where the model holds.
 fn keep_half_of_the_curvature(h: &mut Mat, negative: &Mat) {
     let n = h.rows();
-    let mut theta = 1.0;
     let mut trial = h.clone();
-    for _ in 0..4 {
+    let accepts = |theta: f64| {
         for i in 0..n {
             for k in 0..n {
                 trial[(i, k)] = 0.5 * h[(i, k)] + theta * negative[(i, k)];
             }
         }
-        if linalg::is_positive_definite(&trial) {
-            for i in 0..n {
-                for k in 0..n {
-                    h[(i, k)] += theta * negative[(i, k)];
-                }
+        linalg::is_positive_definite(&trial)
+    };
+    if let Some(theta) = largest_fraction(accepts) {
+        for i in 0..n {
+            for k in 0..n {
+                h[(i, k)] += theta * negative[(i, k)];
             }
-            return;
         }
-        theta *= 0.5;
     }
 }

@@ -116,6 +116,7 @@ pub fn solve_from<P: BarrierProblem>(
     let mut info = SqpInfo::default();
     let mut status = SqpStatus::MaxIterations;
     let mut merit_weight: f64 = 0.0;
+    let condensed = p.condensed_rows().to_vec();
     let mut kkt = KktResiduals::default();
     let mut converged = false;
     let max_iterations = settings.interior_point_max_iterations;
@@ -137,7 +138,6 @@ pub fn solve_from<P: BarrierProblem>(
         }
         info.iterations += 1;
         let floor = MU_FLOOR * allowed / n_ineq;
-        let condensed = p.condensed_rows().to_vec();
         let weight: Vec<f64> = (0..m)
             .map(|r| if r < n_eq { 0.0 } else { it.y[r] / it.s[r] })
             .collect();
@@ -223,11 +223,12 @@ pub fn solve_from<P: BarrierProblem>(
                 .collect();
         merit_weight = merit_weight.max(1.1 * linalg::norm_inf(&trial_y));
         let violation = violation_of(&primal);
-        let merit = |x: &[f64], s: &[f64], scale: f64| -> f64 {
+        let merit_at = |f: f64, s: &[f64], scale: f64| -> f64 {
             let barrier: f64 = s[n_eq..].iter().map(|s| s.ln()).sum();
-            p.objective(x) - target * barrier + merit_weight * scale * violation
+            f - target * barrier + merit_weight * scale * violation
         };
-        let phi0 = merit(&it.x, &it.s, 1.0);
+        let merit = |x: &[f64], s: &[f64], scale: f64| merit_at(p.objective(x), s, scale);
+        let phi0 = merit_at(objective, &it.s, 1.0);
         let slope = linalg::dot(&g, &step.dx)
             - target * (n_eq..m).map(|r| step.ds[r] / it.s[r]).sum::<f64>()
             - merit_weight * violation;
