@@ -66,12 +66,7 @@ fn a_start_the_interior_point_method_does_not_finish_goes_to_the_sqp() {
     controller.solver.interior_point_max_iterations = 2;
     let sample = problem.scenario.sample_time_h;
     let mut mpc = Mpc::new(&problem.network, sample, &controller, Strategy::Idib).unwrap();
-    let (levels, u_prev) = (
-        problem.scenario.initial_levels_m.clone(),
-        problem.scenario.input_prev_m3h.clone(),
-    );
-    let data = mpc.data_at(&problem.scenario, 0, &levels, &u_prev).unwrap();
-    let step = mpc.step(data);
+    let step = common::first_step(&problem, &mut mpc);
     assert_eq!(step.outcome.label(), "converged");
     let info = &step.result.info;
     // Without a previous plan the warm start is the hold start: one start, solved twice.

@@ -187,12 +187,7 @@ fn the_closed_loop_is_the_same_with_and_without_working_sets() {
         assert!(rel < 1e-6, "{strategy}: {costs:?} (rel {rel:e})");
     }
     let mut mpc = controller(&problem, Strategy::Idib, true);
-    let (levels, u_prev) = (
-        problem.scenario.initial_levels_m.clone(),
-        problem.scenario.input_prev_m3h.clone(),
-    );
-    let data = mpc.data_at(&problem.scenario, 0, &levels, &u_prev).unwrap();
-    let step = mpc.step(data);
+    let step = common::first_step(&problem, &mut mpc);
     assert_eq!(step.outcome.label(), "converged");
     let stats = mpc.working_set_stats().unwrap();
     assert!(

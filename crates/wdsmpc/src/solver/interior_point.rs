@@ -146,7 +146,7 @@ pub fn solve_from<P: BarrierProblem>(
             .map(|r| residual[r] + if r < n_eq { 0.0 } else { it.s[r] })
             .collect();
         dual.iter_mut().zip(&g).for_each(|(d, g)| *d += g);
-        let mu = (n_eq..m).map(|r| it.s[r] * it.y[r]).sum::<f64>() / n_ineq;
+        let mu = gap(&it, n_eq) / n_ineq;
         let diagonal = |r: usize| {
             if r < n_eq {
                 0.0
@@ -216,7 +216,7 @@ pub fn solve_from<P: BarrierProblem>(
         let alpha_d = to_boundary(&it.y[n_eq..], &step.dy[n_eq..], TO_BOUNDARY);
         let mut alpha_p = to_boundary(&it.s[n_eq..], &step.ds[n_eq..], TO_BOUNDARY);
         // Sufficient decrease of the merit along the primal step.
-        let trial_y: Vec<f64> =
+        let mut trial_y: Vec<f64> =
             it.y.iter()
                 .zip(&step.dy)
                 .map(|(y, d)| y + alpha_d * d)
@@ -244,7 +244,6 @@ pub fn solve_from<P: BarrierProblem>(
             }
             alpha_p *= 0.5;
         }
-        let mut trial_y = trial_y;
         let settled = alpha_p == 1.0 && alpha_d == 1.0 && target == floor && slope < 0.0;
         if let Some((_, _, phi1)) = accepted.as_ref().filter(|_| settled) {
             // The barrier has settled and the full step was taken: where the merit is flatter
@@ -293,7 +292,7 @@ pub fn solve_from<P: BarrierProblem>(
         }
         it.y = trial_y;
         // Keep each multiplier within a factor of μ / s (the rows' s keep the equality's 0).
-        let mu_new = (n_eq..m).map(|r| it.s[r] * it.y[r]).sum::<f64>() / n_ineq;
+        let mu_new = gap(&it, n_eq) / n_ineq;
         for r in n_eq..m {
             let central = mu_new / it.s[r];
             it.y[r] = it.y[r].clamp(central / MULTIPLIER_SPREAD, central * MULTIPLIER_SPREAD);
@@ -404,11 +403,7 @@ fn to_boundary_within(v: &[f64], dv: &[f64], fraction: f64, cap: f64) -> f64 {
 
 /// The largest `α ≤ 1` with `v + α dv ≥ (1 − fraction) v`, i.e. `fraction` of the way to zero.
 fn to_boundary(v: &[f64], dv: &[f64], fraction: f64) -> f64 {
-    v.iter()
-        .zip(dv)
-        .filter(|(_, d)| **d < 0.0)
-        .map(|(v, d)| -fraction * v / d)
-        .fold(1.0, f64::min)
+    to_boundary_within(v, dv, fraction, 1.0)
 }
 
 fn axpy_new(x: &[f64], alpha: f64, d: &[f64]) -> Vec<f64> {

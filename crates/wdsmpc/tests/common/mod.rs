@@ -3,7 +3,7 @@
 // Each test binary compiles this module and uses only part of it.
 #![allow(dead_code)]
 
-use wdsmpc::mpc::Mpc;
+use wdsmpc::mpc::{Mpc, MpcStep};
 use wdsmpc::ocp::{OcpData, OcpInstance, OcpStructure};
 use wdsmpc::solver::QpSettings;
 use wdsmpc::{sim, Problem, Strategy};
@@ -51,6 +51,20 @@ pub fn controller(problem: &Problem, strategy: Strategy, qp: impl Fn(&mut QpSett
 pub fn hold_start(s: &OcpStructure, inst: &OcpInstance, data: &OcpData) -> Vec<f64> {
     let v_hold: Vec<f64> = (0..s.horizon).flat_map(|_| data.v_prev.clone()).collect();
     inst.with_optimal_slacks(s, &s.map.reduce(&v_hold, &data.v_prev))
+}
+
+/// One step of `mpc` from the scenario's initial levels and previous input, at step 0.
+pub fn first_step(problem: &Problem, mpc: &mut Mpc) -> MpcStep {
+    let scenario = &problem.scenario;
+    let data = mpc
+        .data_at(
+            scenario,
+            0,
+            &scenario.initial_levels_m,
+            &scenario.input_prev_m3h,
+        )
+        .unwrap();
+    mpc.step(data)
 }
 
 /// Total cost of a closed loop of `steps` steps; every step must converge.
