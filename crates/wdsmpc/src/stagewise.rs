@@ -28,15 +28,19 @@
 //! positive definite (scaled by 1, ½, ¼, ⅛, else dropped; at a flow bound dropped at once), so
 //! the QP is convex. Clarabel solves it with one symbolic factorisation for the structure.
 
+mod reduced_kkt;
+
+pub use reduced_kkt::ReducedKkt;
+
 use crate::blocking::BlockingMap;
 use crate::linalg::{self, Mat};
 use crate::model::{JunctionBalance, TankDynamics};
 use crate::mpc::{SlackPenalty, Weights};
 use crate::network::Network;
 use crate::ocp::{add_negative_curvature, largest_fraction, ObjectiveParts, OcpData, OcpPump};
-use crate::solver::interior_point::{BarrierProblem, BARRIER_REFINEMENT};
+use crate::solver::interior_point::{BarrierProblem, NewtonSystem, BARRIER_REFINEMENT};
 use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome};
-use crate::solver::settings::{QpSettings, SqpSettings};
+use crate::solver::settings::{KktForm, QpSettings, SqpSettings};
 use crate::solver::sparse_kkt::SparseKkt;
 use crate::solver::sqp::SqpProblem;
 use crate::solver::working_set::{upper_symmetric_mul, WorkingSetQp, WorkingSetStats};
@@ -444,8 +448,8 @@ pub struct StagewiseWorkspace {
     qp: ClarabelQp,
     /// The last QP's working set, tried before Clarabel (`qp.working_set`).
     guess: Option<WorkingSetQp>,
-    /// The interior-point method's KKT system, made at its first use.
-    barrier_kkt: Option<SparseKkt>,
+    /// The interior-point method's Newton system, made at its first use.
+    barrier_kkt: Option<BarrierKkt>,
     p_values: Vec<f64>,
     /// One `M_a` at a time.
     block: Mat,
@@ -664,6 +668,12 @@ impl StagewiseInstance {
     }
 }
 
+/// The interior-point method's Newton system, as [`SqpSettings::kkt_system`] chose it.
+enum BarrierKkt {
+    Full(Box<SparseKkt>),
+    Reduced(Box<ReducedKkt>),
+}
+
 /// The stage-wise OCP of one horizon with its QP backend, for [`crate::solver::sqp`].
 pub struct StagewiseSqp<'a> {
     pub s: &'a StagewiseStructure,
@@ -739,16 +749,25 @@ impl BarrierProblem for StagewiseSqp<'_> {
     fn condensed_rows(&self) -> &[bool] {
         &self.s.pump_bound
     }
-    fn kkt(&mut self) -> &mut SparseKkt {
+    fn kkt(&mut self, settings: &SqpSettings) -> &mut dyn NewtonSystem {
         let s = self.s;
-        self.ws.barrier_kkt.get_or_insert_with(|| {
-            SparseKkt::new(
-                s.p_colptr.clone(),
-                s.p_rowval.clone(),
-                &s.constraints,
-                BARRIER_REFINEMENT,
-            )
-        })
+        let kkt = self.ws.barrier_kkt.get_or_insert_with(|| {
+            match settings.kkt_system.resolve(s.n_blocks, s.horizon) {
+                KktForm::Reduced => {
+                    BarrierKkt::Reduced(Box::new(ReducedKkt::new(s, reduced_kkt::REFINEMENT)))
+                }
+                _ => BarrierKkt::Full(Box::new(SparseKkt::new(
+                    s.p_colptr.clone(),
+                    s.p_rowval.clone(),
+                    &s.constraints,
+                    BARRIER_REFINEMENT,
+                ))),
+            }
+        });
+        match kkt {
+            BarrierKkt::Full(k) => k.as_mut(),
+            BarrierKkt::Reduced(k) => k.as_mut(),
+        }
     }
 }
 

@@ -14,7 +14,7 @@ use clarabel::solver::{
 use common::{convex_problem, ETA, HEAD_B, HEAD_C};
 use wdsmpc::mpc::Mpc;
 use wdsmpc::network::NodeRef;
-use wdsmpc::solver::{NlpMethod, QpFormulation};
+use wdsmpc::solver::{KktForm, NlpMethod, QpFormulation};
 use wdsmpc::{Problem, Strategy};
 
 /// Triplet builder for an upper-triangular P and a constraint matrix.
@@ -200,15 +200,25 @@ fn sqp_equals_one_direct_qp_on_the_convex_variant() {
         (0usize, vec![2.8, 3.2], vec![40.0, 110.0, 90.0, 60.0]),
         (9, vec![1.3, 5.4], vec![0.0, 150.0, 200.0, 10.0]),
     ] {
-        for (formulation, method) in [
-            (QpFormulation::Lifted, NlpMethod::Sqp),
-            (QpFormulation::Stagewise, NlpMethod::Sqp),
-            (QpFormulation::Stagewise, NlpMethod::InteriorPoint),
+        for (formulation, method, kkt_system) in [
+            (QpFormulation::Lifted, NlpMethod::Sqp, KktForm::Auto),
+            (QpFormulation::Stagewise, NlpMethod::Sqp, KktForm::Auto),
+            (
+                QpFormulation::Stagewise,
+                NlpMethod::InteriorPoint,
+                KktForm::Full,
+            ),
+            (
+                QpFormulation::Stagewise,
+                NlpMethod::InteriorPoint,
+                KktForm::Reduced,
+            ),
         ] {
             let (direct_obj, direct_u) = direct_qp(&p, k, &h0, &u_prev);
             let mut controller = p.controller.clone();
             controller.solver.qp.formulation = formulation;
             controller.solver.method = method;
+            controller.solver.kkt_system = kkt_system;
             let mut mpc =
                 Mpc::new(&p.network, sc.sample_time_h, &controller, Strategy::None).unwrap();
             let data = mpc.data_at(sc, k, &h0, &u_prev).unwrap();
@@ -217,7 +227,8 @@ fn sqp_equals_one_direct_qp_on_the_convex_variant() {
             let rel = (step.plan.objective - direct_obj).abs() / direct_obj.abs();
             assert!(
                 rel < 1e-6,
-                "step {k} ({formulation:?}): SQP {} vs direct {direct_obj} (rel {rel:e})",
+                "step {k} ({formulation:?}, {method:?}, {kkt_system:?}): {} vs direct {direct_obj} \
+                 (rel {rel:e})",
                 step.plan.objective
             );
             let mut max_diff: f64 = 0.0;
@@ -229,7 +240,7 @@ fn sqp_equals_one_direct_qp_on_the_convex_variant() {
             // Inputs are in m³/h with ranges up to 320: 1e-6 relative to the largest bound.
             assert!(
                 max_diff < 1e-6 * 320.0,
-                "step {k} ({formulation:?}): inputs differ by {max_diff:e}"
+                "step {k} ({formulation:?}, {method:?}, {kkt_system:?}): inputs differ by {max_diff:e}"
             );
             // A convex problem with an exact Hessian takes the SQP few iterations.
             if method == NlpMethod::Sqp {

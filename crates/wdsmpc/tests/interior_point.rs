@@ -5,7 +5,7 @@ mod common;
 
 use wdsmpc::mpc::Mpc;
 use wdsmpc::sim;
-use wdsmpc::solver::{NlpMethod, QpFormulation};
+use wdsmpc::solver::{KktForm, NlpMethod, QpFormulation, SqpSettings};
 use wdsmpc::{Problem, Strategy};
 
 /// Total cost, mean plan objective and SQP fallbacks of a closed loop of `steps` steps.
@@ -15,11 +15,26 @@ fn closed_loop(
     method: NlpMethod,
     steps: usize,
 ) -> (f64, f64, usize) {
+    let (cost, objectives, fallbacks) =
+        closed_loop_with(problem, strategy, steps, |s| s.method = method);
+    let mean = objectives.iter().sum::<f64>() / steps as f64;
+    (cost, mean, fallbacks)
+}
+
+/// Total cost, each step's plan objective and the SQP fallbacks of a closed loop of `steps`
+/// stage-wise steps, with the solver settings `adjust` leaves.
+fn closed_loop_with(
+    problem: &Problem,
+    strategy: Strategy,
+    steps: usize,
+    adjust: impl Fn(&mut SqpSettings),
+) -> (f64, Vec<f64>, usize) {
     let mut problem = problem.clone();
     problem.scenario.simulation_steps = steps;
     let mut controller = problem.controller.clone();
     controller.solver.qp.formulation = QpFormulation::Stagewise;
-    controller.solver.method = method;
+    adjust(&mut controller.solver);
+    let method = controller.solver.method;
     let sample = problem.scenario.sample_time_h;
     let mpc = Mpc::new(&problem.network, sample, &controller, strategy).unwrap();
     let run = sim::run_closed_loop_with(&problem, mpc, |_| {}).unwrap();
@@ -32,9 +47,44 @@ fn closed_loop(
         );
     }
     let cost = run.records.iter().map(|r| r.stage_cost).sum();
-    let objective = run.records.iter().map(|r| r.plan_objective).sum::<f64>() / steps as f64;
+    let objectives = run.records.iter().map(|r| r.plan_objective).collect();
     let fallbacks = run.records.iter().map(|r| r.sqp_fallbacks).sum();
-    (cost, objective, fallbacks)
+    (cost, objectives, fallbacks)
+}
+
+/// The reduced Newton system (levels, slacks and inequality rows eliminated) gives the
+/// interior point the same steps as the full one to rounding, so plans and closed loop agree
+/// to the stop test's tolerance (1e-6): the two stop at different points within it. Measured:
+/// plan objectives up to 6.0e-6 apart (8 tanks idib, step 4), closed-loop costs up to 6.9e-6
+/// (the same case); 4 tanks idib 1.3e-11. The convex variant, with one minimum, is compared
+/// to 1e-8 in `tests/convex_variant.rs`.
+#[test]
+fn the_reduced_newton_system_gives_the_full_systems_closed_loop() {
+    for (tanks, seed) in [(4, 2), (8, 1)] {
+        let problem = common::generated_problem(tanks, seed);
+        for strategy in [Strategy::Ib, Strategy::Idib] {
+            let run = |form: KktForm| {
+                closed_loop_with(&problem, strategy, 6, |s| {
+                    s.method = NlpMethod::InteriorPoint;
+                    s.kkt_system = form;
+                })
+            };
+            let (reduced, full) = (run(KktForm::Reduced), run(KktForm::Full));
+            let tag = format!("tanks {tanks} {strategy}: reduced {reduced:?}, full {full:?}");
+            assert_eq!(
+                (reduced.2, full.2),
+                (0, 0),
+                "{tag}: starts handed to the SQP"
+            );
+            for (r, f) in reduced.1.iter().zip(&full.1) {
+                assert!((r - f).abs() <= 1e-5 * f.abs(), "{tag}: plan objectives");
+            }
+            assert!(
+                (reduced.0 - full.0).abs() <= 1e-5 * full.0.abs(),
+                "{tag}: closed-loop cost"
+            );
+        }
+    }
 }
 
 #[test]

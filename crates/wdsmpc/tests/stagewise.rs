@@ -125,7 +125,8 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
 
     /// On the convex variant the OCP has one minimiser: both forms must find it, the condensed
-    /// one by the SQP and the stage-wise one by the interior-point method (`auto`). The KKT
+    /// one by the SQP and the stage-wise one by the interior-point method (`auto`: with the
+    /// reduced Newton system for the blocked strategies, the full one without blocking). The KKT
     /// tolerance is tight (1e-9): the SQP with its exact Hessian overshoots any tolerance, and
     /// at the default 1e-6 the interior-point method stops up to ~1.5e-7 above the minimum in
     /// objective (measured), as its stop test allows.

@@ -46,7 +46,7 @@ use super::info::SqpInfo;
 use super::qp::Constraints;
 use super::result::{SqpResult, SqpStatus};
 use super::settings::{SqpSettings, StartPoint};
-use super::sparse_kkt::{Refinement, RowTerm, SparseKkt};
+use super::sparse_kkt::{FactorisationFailed, Refinement, RowTerm, SparseKkt};
 use super::sqp::{finish, SolveEnd, SqpProblem};
 use crate::linalg;
 use crate::ocp::KktResiduals;
@@ -88,8 +88,38 @@ pub trait BarrierProblem: SqpProblem {
     /// The rows whose barrier term the Hessian carries; they are left out of the KKT system
     /// and their step recovered from `dx`.
     fn condensed_rows(&self) -> &[bool];
-    /// The KKT system of the Hessian's pattern and the rows, kept from solve to solve.
-    fn kkt(&mut self) -> &mut SparseKkt;
+    /// The KKT system of the Hessian's pattern and the rows (of the form `settings` asks for),
+    /// kept from solve to solve.
+    fn kkt(&mut self, settings: &SqpSettings) -> &mut dyn NewtonSystem;
+}
+
+/// The Newton system of one iteration, `[B Aᵀ; A −D]` over `x` and every row (a row that is not
+/// coupled has its diagonal alone): factored once per iteration, solved for the predictor and
+/// the corrector. [`SparseKkt`] is the general one; a problem with structure may bring its own.
+pub trait NewtonSystem {
+    /// Factors the system of the Hessian `p_values` (upper triangle on the problem's pattern),
+    /// row `r` entering as `term(r)`.
+    fn factor(
+        &mut self,
+        p_values: &[f64],
+        term: &dyn Fn(usize) -> RowTerm,
+    ) -> Result<(), FactorisationFailed>;
+    /// Solves the last factored system for `rhs` (`n + m`); `None` when the solution is not
+    /// finite.
+    fn solve(&mut self, rhs: &[f64]) -> Option<Vec<f64>>;
+}
+
+impl NewtonSystem for SparseKkt {
+    fn factor(
+        &mut self,
+        p_values: &[f64],
+        term: &dyn Fn(usize) -> RowTerm,
+    ) -> Result<(), FactorisationFailed> {
+        SparseKkt::factor(self, p_values, term)
+    }
+    fn solve(&mut self, rhs: &[f64]) -> Option<Vec<f64>> {
+        SparseKkt::solve(self, rhs)
+    }
 }
 
 /// The iterate: `x`, the inequality slacks `s` and one multiplier per row (`s` and `y` are
@@ -154,9 +184,9 @@ pub fn solve_from<P: BarrierProblem>(
                 it.s[r] / it.y[r]
             }
         };
-        let kkt_system = p.kkt();
+        let kkt_system = p.kkt(settings);
         if kkt_system
-            .factor(&hessian, |r| {
+            .factor(&hessian, &|r| {
                 if condensed[r] {
                     RowTerm {
                         coupled: false,
@@ -349,7 +379,7 @@ struct Step {
 /// `w_r a_r a_rᵀ` is in the Hessian, so its right-hand side moves into the `x` block and its
 /// `dy_r = w_r (a_r dx − rhs_r)` follows from `dx`.
 fn newton_step(
-    kkt: &mut SparseKkt,
+    kkt: &mut dyn NewtonSystem,
     a: &Constraints,
     it: &Iterate,
     primal: &[f64],
@@ -369,12 +399,17 @@ fn newton_step(
             }
         })
         .collect();
-    let mut rhs: Vec<f64> = dual.iter().map(|d| -d).collect();
-    for (r, row) in kkt.rows().iter().enumerate().filter(|(r, _)| condensed[*r]) {
-        for &(c, v) in row {
-            rhs[c] += v * weight[r] * row_rhs[r];
-        }
-    }
+    let carried: Vec<f64> = (0..m)
+        .map(|r| {
+            if condensed[r] {
+                weight[r] * row_rhs[r]
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mut rhs = a.tmul(&carried);
+    rhs.iter_mut().zip(dual).for_each(|(r, d)| *r -= d);
     rhs.extend((0..m).map(|r| if condensed[r] { 0.0 } else { row_rhs[r] }));
     let mut sol = kkt.solve(&rhs)?;
     let mut dy = sol.split_off(n);
@@ -491,7 +526,7 @@ mod tests {
         fn condensed_rows(&self) -> &[bool] {
             &self.condensed
         }
-        fn kkt(&mut self) -> &mut SparseKkt {
+        fn kkt(&mut self, _: &SqpSettings) -> &mut dyn NewtonSystem {
             &mut self.kkt
         }
     }

@@ -20,7 +20,8 @@ pub mod workspace;
 pub use info::{SqpInfo, StartReport};
 pub use result::{SqpResult, SqpStatus};
 pub use settings::{
-    NlpMethod, QpBackend, QpFormulation, QpSettings, SqpSettings, StartPoint, WorkingSetReuse,
+    KktForm, NlpMethod, QpBackend, QpFormulation, QpSettings, SqpSettings, StartPoint,
+    WorkingSetReuse,
 };
 pub use sqp::{solve, solve_from, CondensedSqp, SqpProblem};
 pub use workspace::SqpWorkspace;

@@ -71,6 +71,33 @@ pub struct Constraints {
     pub a: CscMatrix<f64>,
 }
 
+/// A sparse matrix stored row by row (CSR), each row's entries in column order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RowMajor {
+    /// Row `r`'s entries are `start[r]..start[r + 1]`.
+    pub start: Vec<usize>,
+    pub col: Vec<usize>,
+    pub val: Vec<f64>,
+}
+
+impl RowMajor {
+    pub fn n_rows(&self) -> usize {
+        self.start.len() - 1
+    }
+
+    /// The columns and values of row `r`.
+    pub fn row(&self, r: usize) -> (&[usize], &[f64]) {
+        let range = self.start[r]..self.start[r + 1];
+        (&self.col[range.clone()], &self.val[range])
+    }
+
+    /// `a_r · x`.
+    pub fn row_dot(&self, r: usize, x: &[f64]) -> f64 {
+        let (cols, vals) = self.row(r);
+        cols.iter().zip(vals).map(|(&c, v)| v * x[c]).sum()
+    }
+}
+
 impl Constraints {
     /// Builds `A` (m × n) from dense rows, dropping exact zeros.
     pub fn from_rows(n: usize, rows: &[Vec<(usize, f64)>]) -> Self {
@@ -99,6 +126,30 @@ impl Constraints {
 
     pub fn n_rows(&self) -> usize {
         self.a.m
+    }
+
+    /// `A` stored row by row.
+    pub fn rows(&self) -> RowMajor {
+        let m = self.a.m;
+        let mut start = vec![0; m + 1];
+        for &r in &self.a.rowval {
+            start[r + 1] += 1;
+        }
+        for r in 0..m {
+            start[r + 1] += start[r];
+        }
+        let mut next = start.clone();
+        let nnz = self.a.rowval.len();
+        let (mut col, mut val) = (vec![0; nnz], vec![0.0; nnz]);
+        for c in 0..self.a.n {
+            for k in self.a.colptr[c]..self.a.colptr[c + 1] {
+                let r = self.a.rowval[k];
+                col[next[r]] = c;
+                val[next[r]] = self.a.nzval[k];
+                next[r] += 1;
+            }
+        }
+        RowMajor { start, col, val }
     }
 
     /// `A x`.

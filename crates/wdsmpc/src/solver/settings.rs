@@ -203,7 +203,26 @@ pub struct SqpSettings {
     /// Interior-point iterations allowed per start before it is handed to the SQP (on the
     /// Barcelona-size network a start takes 40 to 130).
     pub interior_point_max_iterations: usize,
+    /// How the interior-point method solves its Newton systems.
+    pub kkt_system: KktForm,
     pub qp: QpSettings,
+}
+
+/// The interior-point method's Newton system on the stage-wise OCP.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum KktForm {
+    /// `reduced` where blocking leaves at most half as many blocks as steps, else `full`:
+    /// without blocking the reduced system couples every step of two actuators feeding the
+    /// same tank, and the full one, banded in time, factors faster.
+    #[default]
+    Auto,
+    /// The levels, band slacks and inequality rows eliminated exactly, a system in the blocked
+    /// inputs and the junction balance left to factor (`stagewise::reduced_kkt`).
+    Reduced,
+    /// The reference: the whole system, one column per variable and per row
+    /// ([`super::sparse_kkt::SparseKkt`]).
+    Full,
 }
 
 /// The method for the stage-wise OCP.
@@ -230,6 +249,17 @@ impl NlpMethod {
     }
 }
 
+impl KktForm {
+    /// The form used for `n_blocks` blocks over `horizon` steps.
+    pub fn resolve(self, n_blocks: usize, horizon: usize) -> KktForm {
+        match self {
+            KktForm::Auto if 2 * n_blocks <= horizon => KktForm::Reduced,
+            KktForm::Auto => KktForm::Full,
+            form => form,
+        }
+    }
+}
+
 impl Default for SqpSettings {
     fn default() -> Self {
         SqpSettings {
@@ -239,6 +269,7 @@ impl Default for SqpSettings {
             parallel_min_step_ms: 10.0,
             method: NlpMethod::Auto,
             interior_point_max_iterations: 200,
+            kkt_system: KktForm::Auto,
             max_iterations: 50,
             max_backtracks: 30,
             armijo: 1e-4,

@@ -19,7 +19,7 @@
 use clarabel::algebra::CscMatrix;
 use clarabel::qdldl::{QDLDLFactorisation, QDLDLSettingsBuilder};
 
-use super::qp::Constraints;
+use super::qp::{Constraints, RowMajor};
 use super::working_set::upper_symmetric_mul;
 use crate::linalg;
 
@@ -58,8 +58,8 @@ pub struct SparseKkt {
     n: usize,
     p_colptr: Vec<usize>,
     p_rowval: Vec<usize>,
-    /// The rows of `A` as `(column, value)` lists.
-    a_rows: Vec<Vec<(usize, f64)>>,
+    /// The rows of `A`.
+    a_rows: RowMajor,
     /// `P`'s values of the current factorisation (the refinement's target).
     p_values: Vec<f64>,
     /// How each row entered the current factorisation.
@@ -90,12 +90,7 @@ impl SparseKkt {
         refinement: Refinement,
     ) -> Self {
         let (n, m) = (a.a.n, a.a.m);
-        let mut a_rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); m];
-        for c in 0..n {
-            for k in a.a.colptr[c]..a.a.colptr[c + 1] {
-                a_rows[a.a.rowval[k]].push((c, a.a.nzval[k]));
-            }
-        }
+        let a_rows = a.rows();
         // The pattern: P's columns (with a diagonal entry each), then one column per row.
         let (mut colptr, mut rowval) = (vec![0], Vec::new());
         let mut p_slots = vec![0; p_rowval.len()];
@@ -117,9 +112,9 @@ impl SparseKkt {
             colptr.push(rowval.len());
         }
         let mut row_start = Vec::with_capacity(m);
-        for (r, row) in a_rows.iter().enumerate() {
+        for r in 0..m {
             row_start.push(rowval.len());
-            rowval.extend(row.iter().map(|&(c, _)| c));
+            rowval.extend_from_slice(a_rows.row(r).0);
             rowval.push(n + r);
             colptr.push(rowval.len());
         }
@@ -151,12 +146,7 @@ impl SparseKkt {
     }
 
     pub fn n_rows(&self) -> usize {
-        self.a_rows.len()
-    }
-
-    /// The rows of `A` as `(column, value)` lists.
-    pub fn rows(&self) -> &[Vec<(usize, f64)>] {
-        &self.a_rows
+        self.a_rows.n_rows()
     }
 
     /// Factors the system of `p_values` with row `r` entering as `term(r)`; `Err` when the
@@ -174,18 +164,17 @@ impl SparseKkt {
         for &slot in &self.p_diagonal_slots {
             self.values[slot] += REGULARISATION;
         }
-        for r in 0..self.a_rows.len() {
+        for r in 0..self.a_rows.n_rows() {
             let t = term(r);
             self.terms[r] = t;
             let start = self.row_start[r];
-            let row = &self.a_rows[r];
+            let coefficients = self.a_rows.row(r).1;
+            let diagonal = start + coefficients.len();
             if t.coupled {
-                for (k, &(_, v)) in row.iter().enumerate() {
-                    self.values[start + k] = v;
-                }
-                self.values[start + row.len()] = -t.diagonal - REGULARISATION;
+                self.values[start..diagonal].copy_from_slice(coefficients);
+                self.values[diagonal] = -t.diagonal - REGULARISATION;
             } else {
-                self.values[start + row.len()] = -t.diagonal;
+                self.values[diagonal] = -t.diagonal;
             }
         }
         self.factor_current()
@@ -212,24 +201,8 @@ impl SparseKkt {
 
     /// `rhs − K [x; y]` with `K` the system without the regularisation.
     fn exact_residual(&self, rhs: &[f64], sol: &[f64]) -> Vec<f64> {
-        let n = self.n;
-        let (x, y) = sol.split_at(n);
-        let mut out = rhs.to_vec();
-        let px = upper_symmetric_mul(&self.p_colptr, &self.p_rowval, &self.p_values, x);
-        out[..n].iter_mut().zip(&px).for_each(|(o, v)| *o -= v);
-        for (r, row) in self.a_rows.iter().enumerate() {
-            let t = self.terms[r];
-            if t.coupled {
-                let mut ax = 0.0;
-                for &(c, v) in row {
-                    out[c] -= v * y[r];
-                    ax += v * x[c];
-                }
-                out[n + r] -= ax;
-            }
-            out[n + r] += t.diagonal * y[r];
-        }
-        out
+        let p = (&self.p_colptr[..], &self.p_rowval[..], &self.p_values[..]);
+        kkt_residual(p, &self.a_rows, &self.terms, rhs, sol)
     }
 
     /// Numeric factorisation of the current values; the symbolic one at the first call.
@@ -241,7 +214,7 @@ impl SparseKkt {
         let mut kkt = self.pattern.take().ok_or(FactorisationFailed)?;
         kkt.nzval.copy_from_slice(&self.values);
         let mut signs = vec![1_i8; self.n];
-        signs.extend(std::iter::repeat_n(-1_i8, self.a_rows.len()));
+        signs.extend(std::iter::repeat_n(-1_i8, self.a_rows.n_rows()));
         let settings = QDLDLSettingsBuilder::default()
             .Dsigns(signs)
             .regularize_eps(1e-14)
@@ -259,6 +232,36 @@ impl SparseKkt {
             }
         }
     }
+}
+
+/// `rhs − K [x; y]` for the system `K = [P Aᵀ_C; A_C −D]` of `p = (colptr, rowval, values)`
+/// (upper triangle), the rows `a_rows` and how each row enters (`terms`), without any
+/// regularisation: the target of iterative refinement.
+pub fn kkt_residual(
+    p: (&[usize], &[usize], &[f64]),
+    a_rows: &RowMajor,
+    terms: &[RowTerm],
+    rhs: &[f64],
+    sol: &[f64],
+) -> Vec<f64> {
+    let n = p.0.len() - 1;
+    let (x, y) = sol.split_at(n);
+    let mut out = rhs.to_vec();
+    let px = upper_symmetric_mul(p.0, p.1, p.2, x);
+    out[..n].iter_mut().zip(&px).for_each(|(o, v)| *o -= v);
+    for (r, t) in terms.iter().enumerate() {
+        if t.coupled {
+            let (cols, vals) = a_rows.row(r);
+            let mut ax = 0.0;
+            for (&c, v) in cols.iter().zip(vals) {
+                out[c] -= v * y[r];
+                ax += v * x[c];
+            }
+            out[n + r] -= ax;
+        }
+        out[n + r] += t.diagonal * y[r];
+    }
+    out
 }
 
 #[cfg(test)]
