@@ -50,6 +50,11 @@ impl Mat {
         self.cols
     }
 
+    /// All entries, row by row.
+    pub fn as_slice(&self) -> &[f64] {
+        &self.data
+    }
+
     pub fn row(&self, i: usize) -> &[f64] {
         &self.data[i * self.cols..(i + 1) * self.cols]
     }
@@ -331,6 +336,35 @@ pub fn is_positive_definite(a: &Mat) -> bool {
     true
 }
 
+/// Whether the symmetric `A` (`n × n`, row-major in `a`) is positive definite, by a dense
+/// Cholesky factorisation in `work` (grown to `n²` once, then reused): for the small blocks of
+/// the stage-wise Hessian, tested many times per iteration, without allocating.
+pub fn is_positive_definite_in(a: &[f64], n: usize, work: &mut Vec<f64>) -> bool {
+    work.resize(n * n, 0.0);
+    let l = &mut work[..n * n];
+    for i in 0..n {
+        for j in 0..=i {
+            let (done, rest) = l.split_at_mut(i * n);
+            let li = &mut rest[..n];
+            let s = a[i * n + j]
+                - if j == i {
+                    li[..j].iter().map(|v| v * v).sum::<f64>()
+                } else {
+                    dot_wide(&li[..j], &done[j * n..j * n + j])
+                };
+            if j == i {
+                if s <= 0.0 || !s.is_finite() {
+                    return false;
+                }
+                li[i] = s.sqrt();
+            } else {
+                li[j] = s / done[j * n + j];
+            }
+        }
+    }
+    true
+}
+
 /// The Kronecker product `A ⊗ B`: entry `(i·p + k, j·q + l) = A[i][j] B[k][l]`.
 pub fn kron(a: &Mat, b: &Mat) -> Mat {
     let (p, q) = (b.rows(), b.cols());
@@ -449,6 +483,12 @@ mod tests {
                     is_positive_definite(&m),
                     cholesky(&m).is_some(),
                     "n {n} band {band} shift {shift}"
+                );
+                let flat: Vec<f64> = (0..n).flat_map(|i| m.row(i).to_vec()).collect();
+                assert_eq!(
+                    is_positive_definite_in(&flat, n, &mut Vec::new()),
+                    cholesky(&m).is_some(),
+                    "dense, n {n} band {band} shift {shift}"
                 );
             }
         }

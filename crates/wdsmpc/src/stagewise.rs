@@ -432,6 +432,7 @@ impl StagewiseStructure {
             barrier_kkt: None,
             p_values: vec![0.0; self.p_rowval.len()],
             block: Mat::zeros(self.n_blocks, self.n_blocks),
+            scratch: (Vec::new(), Vec::new()),
         }
     }
 }
@@ -453,6 +454,8 @@ pub struct StagewiseWorkspace {
     p_values: Vec<f64>,
     /// One `M_a` at a time.
     block: Mat,
+    /// Scratch space of the curvature rule.
+    scratch: (Vec<f64>, Vec<f64>),
 }
 
 impl StagewiseInstance {
@@ -651,7 +654,8 @@ impl StagewiseInstance {
                 }
             }
             if any_negative && barrier.is_some() {
-                keep_half_of_the_curvature(&mut ws.block, &negative);
+                let (trial, work) = (&mut ws.scratch.0, &mut ws.scratch.1);
+                keep_half_of_the_curvature(&mut ws.block, &negative, trial, work);
             } else if any_negative {
                 add_negative_curvature(&mut ws.block, &negative);
             }
@@ -774,17 +778,20 @@ impl BarrierProblem for StagewiseSqp<'_> {
 /// Adds as much of the negative curvature `negative` to the positive definite `h` (all of it,
 /// else ½, ¼, ⅛ of it, else none) as leaves at least half of `h`'s curvature in every
 /// direction: `½ h + θ negative` positive definite. The interior-point method's rule; a margin
-/// this wide keeps its Newton steps within the region where the model holds.
-fn keep_half_of_the_curvature(h: &mut Mat, negative: &Mat) {
+/// this wide keeps its Newton steps within the region where the model holds. `trial` and
+/// `work` are scratch space.
+fn keep_half_of_the_curvature(
+    h: &mut Mat,
+    negative: &Mat,
+    trial: &mut Vec<f64>,
+    work: &mut Vec<f64>,
+) {
     let n = h.rows();
-    let mut trial = h.clone();
     let accepts = |theta: f64| {
-        for i in 0..n {
-            for k in 0..n {
-                trial[(i, k)] = 0.5 * h[(i, k)] + theta * negative[(i, k)];
-            }
-        }
-        linalg::is_positive_definite(&trial)
+        trial.clear();
+        let pairs = h.as_slice().iter().zip(negative.as_slice());
+        trial.extend(pairs.map(|(h, neg)| 0.5 * h + theta * neg));
+        linalg::is_positive_definite_in(trial, n, work)
     };
     if let Some(theta) = largest_fraction(accepts) {
         for i in 0..n {

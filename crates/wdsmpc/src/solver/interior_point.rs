@@ -43,7 +43,7 @@
 use std::time::Instant;
 
 use super::info::SqpInfo;
-use super::qp::Constraints;
+use super::qp::{Constraints, RowMajor};
 use super::result::{SqpResult, SqpStatus};
 use super::settings::{SqpSettings, StartPoint};
 use super::sparse_kkt::{FactorisationFailed, Refinement, RowTerm, SparseKkt};
@@ -140,6 +140,7 @@ pub fn solve_from<P: BarrierProblem>(
     let clock = Instant::now();
     let (a, b, n_eq) = p.rows();
     let (a, b): (Constraints, Vec<f64>) = (a.clone(), b.to_vec());
+    let rows = a.rows();
     let m = b.len();
     let n_ineq = (m - n_eq).max(1) as f64;
     let mut it = initial_iterate(&a, &b, n_eq, x0, &p.gradient(x0));
@@ -154,7 +155,7 @@ pub fn solve_from<P: BarrierProblem>(
         // The SQP's stop test at the iterate, with `y` as the multipliers, and the duality gap.
         let g = p.gradient(&it.x);
         let objective = p.objective(&it.x);
-        let ax = a.mul(&it.x);
+        let ax = rows.mul(&it.x);
         let mut dual = a.tmul(&it.y);
         let residual: Vec<f64> = ax.iter().zip(&b).map(|(ax, b)| ax - b).collect();
         kkt = KktResiduals::of(&g, &dual, &residual, &it.y, n_eq, &b);
@@ -208,7 +209,7 @@ pub fn solve_from<P: BarrierProblem>(
         let mut newton = |aim: &dyn Fn(usize) -> f64| {
             newton_step(
                 &mut *kkt_system,
-                &a,
+                (&a, &rows),
                 &it,
                 &primal,
                 &dual,
@@ -254,7 +255,7 @@ pub fn solve_from<P: BarrierProblem>(
         merit_weight = merit_weight.max(1.1 * linalg::norm_inf(&trial_y));
         let violation = violation_of(&primal);
         let merit_at = |f: f64, s: &[f64], scale: f64| -> f64 {
-            let barrier: f64 = s[n_eq..].iter().map(|s| s.ln()).sum();
+            let barrier = log_sum(&s[n_eq..]);
             f - target * barrier + merit_weight * scale * violation
         };
         let merit = |x: &[f64], s: &[f64], scale: f64| merit_at(p.objective(x), s, scale);
@@ -380,7 +381,7 @@ struct Step {
 /// `dy_r = w_r (a_r dx − rhs_r)` follows from `dx`.
 fn newton_step(
     kkt: &mut dyn NewtonSystem,
-    a: &Constraints,
+    (a, rows_of_a): (&Constraints, &RowMajor),
     it: &Iterate,
     primal: &[f64],
     dual: &[f64],
@@ -414,7 +415,7 @@ fn newton_step(
     let mut sol = kkt.solve(&rhs)?;
     let mut dy = sol.split_off(n);
     let dx = sol;
-    let adx = a.mul(&dx);
+    let adx = rows_of_a.mul(&dx);
     for r in (0..m).filter(|&r| condensed[r]) {
         dy[r] = weight[r] * (adx[r] - row_rhs[r]);
     }
@@ -456,6 +457,29 @@ fn gap(it: &Iterate, n_eq: usize) -> f64 {
 /// which bound each row's `s_r y_r` but not their sum over thousands of rows).
 fn gap_allowed(objective: f64, tolerance: f64) -> f64 {
     tolerance * (1.0 + objective.abs())
+}
+
+/// `Σ ln v` over positive `v`, with one logarithm per 64 entries: the mantissas (in [1, 2))
+/// are multiplied and the binary exponents summed. As exact as the plain sum to rounding; the
+/// plain sum where an entry is not a positive normal number (its `−∞` or NaN included).
+fn log_sum(v: &[f64]) -> f64 {
+    const EXPONENT_MASK: u64 = 0x7ff << 52;
+    const ONE: u64 = 1023 << 52;
+    let mut exponents: i64 = 0;
+    let mut logs = 0.0;
+    for chunk in v.chunks(64) {
+        let mut product = 1.0;
+        for &x in chunk {
+            if !(x.is_normal() && x > 0.0) {
+                return v.iter().map(|x| x.ln()).sum();
+            }
+            let bits = x.to_bits();
+            exponents += ((bits & EXPONENT_MASK) >> 52) as i64 - 1023;
+            product *= f64::from_bits((bits & !EXPONENT_MASK) | ONE);
+        }
+        logs += product.ln();
+    }
+    logs + exponents as f64 * std::f64::consts::LN_2
 }
 
 fn violation_of(primal: &[f64]) -> f64 {
@@ -554,6 +578,25 @@ mod tests {
             assert!(r.y[2].abs() < 1e-8, "inactive row {:?}", r.y);
             assert!(r.info.iterations < 30, "iterations {}", r.info.iterations);
         }
+    }
+
+    #[test]
+    fn the_log_sum_is_the_sum_of_the_logarithms() {
+        // Values over 40 decades, more than one chunk.
+        let v: Vec<f64> = (0..300)
+            .map(|i| 10f64.powf(-20.0 + (i as f64 * 0.37) % 40.0))
+            .collect();
+        let plain: f64 = v.iter().map(|x| x.ln()).sum();
+        assert!(
+            (log_sum(&v) - plain).abs() <= 1e-12 * plain.abs(),
+            "{} vs {plain}",
+            log_sum(&v)
+        );
+        assert_eq!(log_sum(&[]), 0.0);
+        // Not a positive normal number: the plain sum (−∞ at a zero, NaN below).
+        assert_eq!(log_sum(&[1.0, 0.0]), f64::NEG_INFINITY);
+        assert!(log_sum(&[1.0, -1.0]).is_nan());
+        assert!((log_sum(&[1e-310, 2.0]) - (1e-310f64.ln() + 2f64.ln())).abs() < 1e-12);
     }
 
     #[test]

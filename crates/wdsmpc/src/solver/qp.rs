@@ -96,6 +96,11 @@ impl RowMajor {
         let (cols, vals) = self.row(r);
         cols.iter().zip(vals).map(|(&c, v)| v * x[c]).sum()
     }
+
+    /// `A x`, row by row.
+    pub fn mul(&self, x: &[f64]) -> Vec<f64> {
+        (0..self.n_rows()).map(|r| self.row_dot(r, x)).collect()
+    }
 }
 
 impl Constraints {
@@ -156,8 +161,12 @@ impl Constraints {
     pub fn mul(&self, x: &[f64]) -> Vec<f64> {
         let mut out = vec![0.0; self.a.m];
         for (c, &xc) in x.iter().enumerate().take(self.a.n) {
-            for k in self.a.colptr[c]..self.a.colptr[c + 1] {
-                out[self.a.rowval[k]] += self.a.nzval[k] * xc;
+            let range = self.a.colptr[c]..self.a.colptr[c + 1];
+            for (&r, v) in self.a.rowval[range.clone()]
+                .iter()
+                .zip(&self.a.nzval[range])
+            {
+                out[r] += v * xc;
             }
         }
         out
@@ -188,8 +197,11 @@ impl Constraints {
     pub fn tmul(&self, y: &[f64]) -> Vec<f64> {
         (0..self.a.n)
             .map(|c| {
-                (self.a.colptr[c]..self.a.colptr[c + 1])
-                    .map(|k| self.a.nzval[k] * y[self.a.rowval[k]])
+                let range = self.a.colptr[c]..self.a.colptr[c + 1];
+                self.a.rowval[range.clone()]
+                    .iter()
+                    .zip(&self.a.nzval[range])
+                    .map(|(&r, v)| v * y[r])
                     .sum()
             })
             .collect()
