@@ -158,21 +158,25 @@ impl Mpc {
         )?;
         let (weights, slack) = (&controller.weights, &controller.slack_penalty);
         let n_z = map.n_blocks() * JunctionBalance::new(network).n_free();
-        let form = if QpFormulation::is_stagewise(&controller.solver.qp, n_z) {
+        let qp = &controller.solver.qp;
+        // The condensed OCP where it may be chosen, and its rows decide.
+        let condensed = QpFormulation::may_condense(qp, n_z)
+            .then(|| OcpStructure::new(network, sample_time_h, weights, slack, map.clone()))
+            .filter(|s| !QpFormulation::is_stagewise(qp, n_z, s.constraints.n_rows()));
+        let form = if let Some(structure) = condensed {
+            let workspaces = (0..controller.solver.starts.len())
+                .map(|_| SqpWorkspace::new(&structure, &controller.solver))
+                .collect();
+            Formulation::Condensed {
+                structure: Box::new(structure),
+                workspaces,
+            }
+        } else {
             let structure = StagewiseStructure::new(network, sample_time_h, weights, slack, map);
             let workspaces = (0..controller.solver.starts.len())
                 .map(|_| structure.qp_solver(&controller.solver.qp))
                 .collect();
             Formulation::Stagewise {
-                structure: Box::new(structure),
-                workspaces,
-            }
-        } else {
-            let structure = OcpStructure::new(network, sample_time_h, weights, slack, map);
-            let workspaces = (0..controller.solver.starts.len())
-                .map(|_| SqpWorkspace::new(&structure, &controller.solver))
-                .collect();
-            Formulation::Condensed {
                 structure: Box::new(structure),
                 workspaces,
             }

@@ -90,26 +90,37 @@ pub enum QpFormulation {
     /// rows; no dense matrix of the horizon's size is formed. For large networks and long
     /// horizons; Clarabel only.
     Stagewise,
-    /// The condensed OCP up to [`AUTO_CONDENSED_MAX_Z`] blocked inputs, else the stage-wise
-    /// one; with `backend = "clarabel"` always the stage-wise one, with `"dense"` or
-    /// `"active-set"` never.
+    /// The condensed OCP where the active set takes its QPs (up to [`AUTO_CONDENSED_MAX_Z`]
+    /// blocked inputs and [`AUTO_ACTIVE_SET_MAX_ROWS`] rows: the reference network up to
+    /// Np = 48), else the stage-wise one, solved by the interior point; with
+    /// `backend = "clarabel"` always the stage-wise one, with `"dense"` or `"active-set"` never.
+    /// Beyond the active set's size the condensed SQP went to the dense QP and was 10 to 16
+    /// times slower than the stage-wise interior point (generated 6- and 8-tank networks, idib).
     #[default]
     Auto,
 }
 
 impl QpFormulation {
     /// Whether a controller with these settings solves the stage-wise OCP, for `n_z` blocked
-    /// inputs.
-    pub fn is_stagewise(settings: &QpSettings, n_z: usize) -> bool {
+    /// inputs and `n_rows` rows of the condensed OCP.
+    pub fn is_stagewise(settings: &QpSettings, n_z: usize, n_rows: usize) -> bool {
         match settings.formulation {
             QpFormulation::Stagewise => true,
             QpFormulation::Condensed | QpFormulation::Lifted => false,
             QpFormulation::Auto => match settings.backend {
                 QpBackend::Dense | QpBackend::ActiveSet => false,
-                QpBackend::Auto => n_z > AUTO_CONDENSED_MAX_Z,
+                QpBackend::Auto => {
+                    QpBackend::auto_for(n_z, n_rows, QpFormulation::Auto) != QpBackend::ActiveSet
+                }
                 QpBackend::Clarabel => true,
             },
         }
+    }
+
+    /// Whether the condensed OCP may be chosen for `n_z` blocked inputs (whether its row count
+    /// is needed to decide).
+    pub fn may_condense(settings: &QpSettings, n_z: usize) -> bool {
+        !QpFormulation::is_stagewise(settings, n_z, 0)
     }
 }
 
@@ -393,22 +404,39 @@ mod tests {
             ..QpSettings::default()
         };
         let auto = with(QpBackend::Auto, QpFormulation::Auto);
-        // The reference network: 18 (blocked) and 72 (none) inputs stay condensed.
-        assert!(!QpFormulation::is_stagewise(&auto, 18));
-        assert!(!QpFormulation::is_stagewise(&auto, AUTO_CONDENSED_MAX_Z));
-        assert!(QpFormulation::is_stagewise(&auto, AUTO_CONDENSED_MAX_Z + 1));
+        // The reference network at Np = 24 (480 rows): 18 (blocked) and 72 (none) inputs stay
+        // condensed; at Np = 96 (1920 rows) and beyond the active set's size, stage-wise.
+        assert!(!QpFormulation::is_stagewise(&auto, 18, 480));
+        assert!(!QpFormulation::is_stagewise(
+            &auto,
+            AUTO_CONDENSED_MAX_Z,
+            480
+        ));
+        assert!(QpFormulation::is_stagewise(&auto, 18, 1920));
+        assert!(QpFormulation::is_stagewise(
+            &auto,
+            AUTO_CONDENSED_MAX_Z + 1,
+            480
+        ));
+        assert!(QpFormulation::may_condense(&auto, 18));
+        assert!(!QpFormulation::may_condense(
+            &auto,
+            AUTO_CONDENSED_MAX_Z + 1
+        ));
         let clarabel = with(QpBackend::Clarabel, QpFormulation::Auto);
-        assert!(QpFormulation::is_stagewise(&clarabel, 18));
+        assert!(QpFormulation::is_stagewise(&clarabel, 18, 480));
         let dense = with(QpBackend::Dense, QpFormulation::Auto);
-        assert!(!QpFormulation::is_stagewise(&dense, 10_000));
+        assert!(!QpFormulation::is_stagewise(&dense, 10_000, 100_000));
         for f in [QpFormulation::Lifted, QpFormulation::Condensed] {
             assert!(!QpFormulation::is_stagewise(
                 &with(QpBackend::Auto, f),
-                10_000
+                10_000,
+                100_000
             ));
         }
         assert!(QpFormulation::is_stagewise(
             &with(QpBackend::Auto, QpFormulation::Stagewise),
+            1,
             1
         ));
     }
