@@ -209,7 +209,7 @@ pub fn solve_from<P: BarrierProblem>(
         let mut newton = |aim: &dyn Fn(usize) -> f64| {
             newton_step(
                 &mut *kkt_system,
-                (&a, &rows),
+                &rows,
                 &it,
                 &primal,
                 &dual,
@@ -381,7 +381,7 @@ struct Step {
 /// `dy_r = w_r (a_r dx − rhs_r)` follows from `dx`.
 fn newton_step(
     kkt: &mut dyn NewtonSystem,
-    (a, rows_of_a): (&Constraints, &RowMajor),
+    rows_of_a: &RowMajor,
     it: &Iterate,
     primal: &[f64],
     dual: &[f64],
@@ -400,17 +400,15 @@ fn newton_step(
             }
         })
         .collect();
-    let carried: Vec<f64> = (0..m)
-        .map(|r| {
-            if condensed[r] {
-                weight[r] * row_rhs[r]
-            } else {
-                0.0
-            }
-        })
-        .collect();
-    let mut rhs = a.tmul(&carried);
-    rhs.iter_mut().zip(dual).for_each(|(r, d)| *r -= d);
+    // The condensed rows' right-hand sides, carried into the x block: Σ_r w_r rhs_r a_r.
+    let mut rhs: Vec<f64> = dual.iter().map(|d| -d).collect();
+    for r in (0..m).filter(|&r| condensed[r]) {
+        let (cols, vals) = rows_of_a.row(r);
+        let carried = weight[r] * row_rhs[r];
+        for (&c, v) in cols.iter().zip(vals) {
+            rhs[c] += v * carried;
+        }
+    }
     rhs.extend((0..m).map(|r| if condensed[r] { 0.0 } else { row_rhs[r] }));
     let mut sol = kkt.solve(&rhs)?;
     let mut dy = sol.split_off(n);
