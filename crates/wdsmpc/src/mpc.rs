@@ -380,23 +380,30 @@ impl Mpc {
                 let s: &StagewiseStructure = structure;
                 let inst = s.instance(data.clone());
                 let starts = distinct(starts_z.iter().map(|(p, z)| (*p, inst.point_of(s, z))));
-                let result = solve_starts(&starts, workspaces, threads, |(p, x0), ws| {
-                    let mut problem = StagewiseSqp { s, inst: &inst, ws };
-                    if !self.settings.method.interior_point() {
-                        return solver::solve_from(&mut problem, x0, *p, &self.settings);
-                    }
-                    let barrier =
-                        solver::interior_point::solve_from(&mut problem, x0, *p, &self.settings);
-                    if barrier.status == SqpStatus::Converged {
-                        return barrier;
-                    }
-                    // The SQP from the same start; the report keeps both attempts.
-                    let mut result = solver::solve_from(&mut problem, x0, *p, &self.settings);
-                    result.info.sqp_fallbacks += 1;
-                    result.info.iterations += barrier.info.iterations;
-                    result.info.starts.splice(0..0, barrier.info.starts);
-                    result
-                });
+                let settings = &self.settings;
+                let solve_all = |interior_point: bool, workspaces: &mut [_]| {
+                    solve_starts(&starts, workspaces, threads, |(p, x0), ws| {
+                        let mut problem = StagewiseSqp { s, inst: &inst, ws };
+                        if interior_point {
+                            solver::interior_point::solve_from(&mut problem, x0, *p, settings)
+                        } else {
+                            solver::solve_from(&mut problem, x0, *p, settings)
+                        }
+                    })
+                };
+                let first = solve_all(settings.method.interior_point(), workspaces);
+                let result =
+                    if !settings.method.interior_point() || first.status == SqpStatus::Converged {
+                        first
+                    } else {
+                        // No start converged: each goes to the SQP from the same point, and the
+                        // report keeps both attempts. (Where one start converged, the SQP is not
+                        // run for the others: on Barcelona at Np = 168 it took 59 s for one.)
+                        let mut again = solve_all(false, workspaces);
+                        again.info.sqp_fallbacks += starts.len();
+                        let time = first.info.solve_time_s + again.info.solve_time_s;
+                        solver::sqp::best_of(vec![first, again], time)
+                    };
                 let plan = Plan::new(
                     &inst.data,
                     inst.inputs(s, &result.w),

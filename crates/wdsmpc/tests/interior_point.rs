@@ -106,7 +106,7 @@ fn the_interior_point_closed_loop_converges_and_is_not_worse_than_the_sqps() {
     }
 }
 
-/// A start the interior-point method does not converge from goes to the SQP, and the step
+/// When no start converges with the interior-point method, the starts go to the SQP, and the step
 /// reports both attempts.
 #[test]
 fn a_start_the_interior_point_method_does_not_finish_goes_to_the_sqp() {
@@ -135,4 +135,16 @@ fn a_start_the_interior_point_method_does_not_finish_goes_to_the_sqp() {
         "both attempts' iterations: {}",
         info.iterations
     );
+    // The next step has a previous plan: two starts (warm and hold), neither converging in two
+    // iterations, so both go to the SQP and the report lists all four attempts.
+    let levels = step.plan.levels[0].clone();
+    let data = mpc
+        .data_at(&problem.scenario, 1, &levels, &step.input)
+        .unwrap();
+    let next = mpc.step(data);
+    assert_eq!(next.outcome.label(), "converged");
+    let info = &next.result.info;
+    assert_eq!(info.sqp_fallbacks, 2, "{info:?}");
+    let methods: Vec<_> = info.starts.iter().map(|s| s.method).collect();
+    assert_eq!(methods, ["interior-point", "interior-point", "sqp", "sqp"]);
 }

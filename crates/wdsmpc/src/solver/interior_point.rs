@@ -37,8 +37,8 @@
 //!   closed loop, the same cost to 7e-7).
 //! - **The stop test** is the SQP's own ([`KktResiduals`] with `y` as the multipliers), so a
 //!   converged result meets the same KKT tolerance, and also the duality gap `Σ s_r y_r` within
-//!   the tolerance relative to the objective (`gap_allowed`). A start it does not converge from
-//!   goes to the SQP ([`crate::mpc`]).
+//!   the tolerance relative to the objective (`gap_allowed`). When no start of a step converges,
+//!   every start goes to the SQP ([`crate::mpc`]).
 
 use std::time::Instant;
 

@@ -211,7 +211,8 @@ pub struct SqpSettings {
     pub parallel_min_step_ms: f64,
     /// How the stage-wise OCP is solved (the condensed one always by the SQP).
     pub method: NlpMethod,
-    /// Interior-point iterations allowed per start before it is handed to the SQP (on the
+    /// Interior-point iterations allowed per start; when no start of a step converges within
+    /// them, every start goes to the SQP (on the
     /// Barcelona-size network a start takes 40 to 130).
     pub interior_point_max_iterations: usize,
     /// How the interior-point method solves its Newton systems.
@@ -246,7 +247,7 @@ pub enum NlpMethod {
     /// Sequential quadratic programming ([`super::sqp`]), the reference: one QP per iteration.
     Sqp,
     /// The primal–dual interior-point method on the nonlinear OCP ([`super::interior_point`]),
-    /// one factorisation per iteration; a start it does not converge from goes to the SQP.
+    /// one factorisation per iteration; when no start of a step converges, they go to the SQP.
     InteriorPoint,
 }
 
