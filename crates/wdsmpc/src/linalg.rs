@@ -55,6 +55,21 @@ impl Mat {
         &self.data
     }
 
+    /// All entries, row by row, to write.
+    pub fn as_mut_slice(&mut self) -> &mut [f64] {
+        &mut self.data
+    }
+
+    /// `self += alpha · v vᵀ` (square, `v` of its size).
+    pub fn add_rank_one(&mut self, alpha: f64, v: &[f64]) {
+        let n = self.cols;
+        for (row, &vi) in self.data.chunks_exact_mut(n).zip(v) {
+            if vi != 0.0 {
+                axpy(alpha * vi, v, row);
+            }
+        }
+    }
+
     pub fn row(&self, i: usize) -> &[f64] {
         &self.data[i * self.cols..(i + 1) * self.cols]
     }
@@ -502,6 +517,16 @@ mod tests {
         assert!(cholesky(&m).is_some());
         m[(6, 6)] = -1.0;
         assert!(!is_positive_definite(&m));
+    }
+
+    #[test]
+    fn a_rank_one_update_adds_the_outer_product() {
+        let mut m = Mat::identity(3);
+        m.add_rank_one(2.0, &[1.0, 0.0, -3.0]);
+        let want = [[3.0, 0.0, -6.0], [0.0, 1.0, 0.0], [-6.0, 0.0, 19.0]];
+        for (i, row) in want.iter().enumerate() {
+            assert_eq!(m.row(i), row);
+        }
     }
 
     #[test]

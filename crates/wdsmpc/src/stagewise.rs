@@ -84,6 +84,8 @@ pub struct StagewiseStructure {
     level_ref: Vec<f64>,
     /// Per step `j`, the nonzeros `(i, S[j][i])` of the blocking matrix.
     s_terms: Vec<Vec<(usize, f64)>>,
+    /// The blocking matrix `S` (np × nb, row-major).
+    s_dense: Vec<f64>,
     /// Per step `j`, the nonzeros `(i, D[j][i])` of `D = ΔS` (the map of `Δu`).
     d_terms: Vec<Vec<(usize, f64)>>,
     /// `2 w_Δ DᵀD` (nb × nb), the smoothness part of every `M_a`.
@@ -143,6 +145,7 @@ impl StagewiseStructure {
                 .collect()
         };
         let s_terms: Vec<Vec<(usize, f64)>> = (0..np).map(|j| nonzeros(&map.s, j)).collect();
+        let s_dense: Vec<f64> = (0..np).flat_map(|j| map.s.row(j).to_vec()).collect();
         let mut delta = map.s.clone();
         for j in (1..np).rev() {
             for i in 0..nb {
@@ -183,6 +186,7 @@ impl StagewiseStructure {
             safety_min: tanks.iter().map(|t| t.safety_min_m).collect(),
             safety_max: tanks.iter().map(|t| t.safety_max_m).collect(),
             level_ref: tanks.iter().map(|t| t.level_ref_m).collect(),
+            s_dense,
             s_terms,
             d_terms,
             smoothness_block,
@@ -622,35 +626,32 @@ impl StagewiseInstance {
         let mut negative = Mat::zeros(nb, nb);
         for p in &s.pumps {
             ws.block.clone_from(&base);
-            for i in 0..nb {
-                negative.row_mut(i).fill(0.0);
-            }
+            negative.as_mut_slice().fill(0.0);
             let mut any_negative = false;
             for j in 0..s.horizon {
                 let q = u[j * nu + p.input];
                 let c = self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).d2;
                 let at_bound = barrier.is_none()
                     && (q - p.lo).abs().min((p.hi - q).abs()) <= 1e-6 * (p.hi - p.lo);
-                if let (Some(w), Some((lo, hi))) = (barrier, s.bound_rows[j * nu + p.input]) {
-                    let weight = w[lo] + w[hi];
-                    for &(i, si) in &s.s_terms[j] {
-                        for &(k, sk) in &s.s_terms[j] {
-                            ws.block[(i, k)] += weight * si * sk;
-                        }
-                    }
-                }
-                let target = if c > 0.0 {
-                    &mut ws.block
+                // This step's terms are multiples of s_j s_jᵀ: the barrier's and a positive
+                // curvature into the block, a negative curvature kept apart.
+                let mut positive = match (barrier, s.bound_rows[j * nu + p.input]) {
+                    (Some(w), Some((lo, hi))) => w[lo] + w[hi],
+                    _ => 0.0,
+                };
+                let mut concave = 0.0;
+                if c > 0.0 {
+                    positive += c;
                 } else if c < 0.0 && !at_bound {
                     any_negative = true;
-                    &mut negative
-                } else {
-                    continue;
-                };
-                for &(i, si) in &s.s_terms[j] {
-                    for &(k, sk) in &s.s_terms[j] {
-                        target[(i, k)] += c * si * sk;
-                    }
+                    concave = c;
+                }
+                let sj = &s.s_dense[j * nb..(j + 1) * nb];
+                if positive != 0.0 {
+                    ws.block.add_rank_one(positive, sj);
+                }
+                if concave != 0.0 {
+                    negative.add_rank_one(concave, sj);
                 }
             }
             if any_negative && barrier.is_some() {
@@ -661,14 +662,10 @@ impl StagewiseInstance {
             }
             write(&mut ws.p_values, &ws.block, p.input, &s.pump_pattern);
         }
-        let first_y = s.p_colptr[nb * nu];
-        for (k, c) in (s.n_b()..s.n_x).enumerate() {
-            ws.p_values[first_y + k] = if c < s.slack_col(0, 0, 0) {
-                2.0 * s.weights.safety
-            } else {
-                2.0 * s.slack.quadratic
-            };
-        }
+        // Diagonal on the levels and the slacks, one entry per column in the pattern.
+        let (first_y, first_slack) = (s.p_colptr[nb * nu], s.p_colptr[s.slack_col(0, 0, 0)]);
+        ws.p_values[first_y..first_slack].fill(2.0 * s.weights.safety);
+        ws.p_values[first_slack..].fill(2.0 * s.slack.quadratic);
     }
 }
 
