@@ -60,16 +60,6 @@ impl Mat {
         &mut self.data
     }
 
-    /// `self += alpha · v vᵀ` (square, `v` of its size).
-    pub fn add_rank_one(&mut self, alpha: f64, v: &[f64]) {
-        let n = self.cols;
-        for (row, &vi) in self.data.chunks_exact_mut(n).zip(v) {
-            if vi != 0.0 {
-                axpy(alpha * vi, v, row);
-            }
-        }
-    }
-
     pub fn row(&self, i: usize) -> &[f64] {
         &self.data[i * self.cols..(i + 1) * self.cols]
     }
@@ -356,28 +346,7 @@ pub fn is_positive_definite(a: &Mat) -> bool {
 /// the stage-wise Hessian, tested many times per iteration, without allocating.
 pub fn is_positive_definite_in(a: &[f64], n: usize, work: &mut Vec<f64>) -> bool {
     work.resize(n * n, 0.0);
-    let l = &mut work[..n * n];
-    for i in 0..n {
-        for j in 0..=i {
-            let (done, rest) = l.split_at_mut(i * n);
-            let li = &mut rest[..n];
-            let s = a[i * n + j]
-                - if j == i {
-                    li[..j].iter().map(|v| v * v).sum::<f64>()
-                } else {
-                    dot_wide(&li[..j], &done[j * n..j * n + j])
-                };
-            if j == i {
-                if s <= 0.0 || !s.is_finite() {
-                    return false;
-                }
-                li[i] = s.sqrt();
-            } else {
-                li[j] = s / done[j * n + j];
-            }
-        }
-    }
-    true
+    cholesky_into(a, n, &mut work[..n * n])
 }
 
 /// The Kronecker product `A ⊗ B`: entry `(i·p + k, j·q + l) = A[i][j] B[k][l]`.
@@ -404,20 +373,27 @@ pub fn kron(a: &Mat, b: &Mat) -> Mat {
 pub fn cholesky(a: &Mat) -> Option<Mat> {
     let n = a.rows();
     let mut l = Mat::zeros(n, n);
+    cholesky_into(&a.data, n, &mut l.data).then_some(l)
+}
+
+/// The Cholesky factor of the symmetric `n × n` matrix `a` into the lower triangle of `l` (both
+/// row-major; `l`'s upper triangle is neither read nor written); `false` at the first pivot
+/// that is not positive.
+fn cholesky_into(a: &[f64], n: usize, l: &mut [f64]) -> bool {
     // Row by row: L_ij = (a_ij − L_i,<j · L_j,<j) / L_jj, each a dot product of two rows.
     for i in 0..n {
         for j in 0..=i {
-            let (done, rest) = l.data.split_at_mut(i * n);
+            let (done, rest) = l.split_at_mut(i * n);
             let li = &mut rest[..n];
             let lj = if j == i {
                 &li[..j]
             } else {
                 &done[j * n..j * n + j]
             };
-            let s = a[(i, j)] - dot_wide(&li[..j], lj);
+            let s = a[i * n + j] - dot_wide(&li[..j], lj);
             if j == i {
                 if s <= 0.0 || !s.is_finite() {
-                    return None;
+                    return false;
                 }
                 li[i] = s.sqrt();
             } else {
@@ -425,7 +401,7 @@ pub fn cholesky(a: &Mat) -> Option<Mat> {
             }
         }
     }
-    Some(l)
+    true
 }
 
 /// Solves `L Lᵀ x = b` given the Cholesky factor `L`.
@@ -517,16 +493,6 @@ mod tests {
         assert!(cholesky(&m).is_some());
         m[(6, 6)] = -1.0;
         assert!(!is_positive_definite(&m));
-    }
-
-    #[test]
-    fn a_rank_one_update_adds_the_outer_product() {
-        let mut m = Mat::identity(3);
-        m.add_rank_one(2.0, &[1.0, 0.0, -3.0]);
-        let want = [[3.0, 0.0, -6.0], [0.0, 1.0, 0.0], [-6.0, 0.0, 19.0]];
-        for (i, row) in want.iter().enumerate() {
-            assert_eq!(m.row(i), row);
-        }
     }
 
     #[test]

@@ -84,8 +84,6 @@ pub struct StagewiseStructure {
     level_ref: Vec<f64>,
     /// Per step `j`, the nonzeros `(i, S[j][i])` of the blocking matrix.
     s_terms: Vec<Vec<(usize, f64)>>,
-    /// The blocking matrix `S` (np × nb, row-major).
-    s_dense: Vec<f64>,
     /// Per step `j`, the nonzeros `(i, D[j][i])` of `D = ΔS` (the map of `Δu`).
     d_terms: Vec<Vec<(usize, f64)>>,
     /// `2 w_Δ DᵀD` (nb × nb), the smoothness part of every `M_a`.
@@ -145,7 +143,6 @@ impl StagewiseStructure {
                 .collect()
         };
         let s_terms: Vec<Vec<(usize, f64)>> = (0..np).map(|j| nonzeros(&map.s, j)).collect();
-        let s_dense: Vec<f64> = (0..np).flat_map(|j| map.s.row(j).to_vec()).collect();
         let mut delta = map.s.clone();
         for j in (1..np).rev() {
             for i in 0..nb {
@@ -186,7 +183,6 @@ impl StagewiseStructure {
             safety_min: tanks.iter().map(|t| t.safety_min_m).collect(),
             safety_max: tanks.iter().map(|t| t.safety_max_m).collect(),
             level_ref: tanks.iter().map(|t| t.level_ref_m).collect(),
-            s_dense,
             s_terms,
             d_terms,
             smoothness_block,
@@ -646,12 +642,11 @@ impl StagewiseInstance {
                     any_negative = true;
                     concave = c;
                 }
-                let sj = &s.s_dense[j * nb..(j + 1) * nb];
                 if positive != 0.0 {
-                    ws.block.add_rank_one(positive, sj);
+                    add_outer(&mut ws.block, positive, &s.s_terms[j]);
                 }
                 if concave != 0.0 {
-                    negative.add_rank_one(concave, sj);
+                    add_outer(&mut negative, concave, &s.s_terms[j]);
                 }
             }
             if any_negative && barrier.is_some() {
@@ -768,6 +763,16 @@ impl BarrierProblem for StagewiseSqp<'_> {
         match kkt {
             BarrierKkt::Full(k) => k.as_mut(),
             BarrierKkt::Reduced(k) => k.as_mut(),
+        }
+    }
+}
+
+/// `m += alpha · s sᵀ` for the sparse row `s` given by its nonzeros `(index, value)`.
+fn add_outer(m: &mut Mat, alpha: f64, terms: &[(usize, f64)]) {
+    for &(i, si) in terms {
+        let row = m.row_mut(i);
+        for &(k, sk) in terms {
+            row[k] += alpha * si * sk;
         }
     }
 }
