@@ -749,9 +749,7 @@ impl BarrierProblem for StagewiseSqp<'_> {
         let s = self.s;
         let kkt = self.ws.barrier_kkt.get_or_insert_with(|| {
             match settings.kkt_system.resolve(s.n_blocks, s.horizon) {
-                KktForm::Reduced => {
-                    BarrierKkt::Reduced(Box::new(ReducedKkt::new(s, reduced_kkt::REFINEMENT)))
-                }
+                KktForm::Reduced => BarrierKkt::Reduced(Box::new(ReducedKkt::new(s))),
                 _ => BarrierKkt::Full(Box::new(SparseKkt::new(
                     s.p_colptr.clone(),
                     s.p_rowval.clone(),

@@ -18,7 +18,9 @@
 //! [ A  −D  ] [ dy ] = [ −r_p + (s∘y − σμ + c)/y  ]    D = 0 on A_E, s/y on A_I
 //! ```
 //!
-//! on the fixed pattern of [`SparseKkt`] (one ordering and symbolic analysis per structure).
+//! on a [`NewtonSystem`]: the fixed pattern of [`SparseKkt`], or a system the problem brings
+//! (the stage-wise OCP's reduced one); either with one ordering and symbolic analysis per
+//! structure.
 //!
 //! - **The Hessian.** `B` is the objective's Hessian with the barrier terms `(y/s) a aᵀ` of the
 //!   problem's [`BarrierProblem::condensed_rows`] added, those rows being left out of the system

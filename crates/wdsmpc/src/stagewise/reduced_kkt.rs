@@ -31,10 +31,12 @@
 //!    per structure): `nb · nu` columns and the balance rows. Its blocks couple two actuators
 //!    only where they feed the same tank.
 //!
-//! The solution is then carried back through the four steps, and one step of iterative
-//! refinement against the full, unregularised system corrects what the elimination of rows with
-//! large barrier weights lost. The result is the full system's solution: the interior point's
-//! iterates are the same, to rounding, with either system.
+//! The solution is then carried back through the four steps. It is the full system's solution,
+//! so the interior point's iterates are the same, to rounding, with either system. The solves
+//! are not refined: on eight Barcelona-size plans one refinement step against the full system
+//! changed neither the objectives nor the iteration count (258 against 259 in all), at the cost
+//! of a second solve and a product with the full system per solve; where rows reach their bounds
+//! the residual left is smaller than the refined full system's (unit tests below).
 
 use std::collections::HashMap;
 
@@ -42,9 +44,7 @@ use super::{Row, StagewiseStructure};
 use crate::linalg;
 use crate::solver::interior_point::NewtonSystem;
 use crate::solver::qp::{Constraints, RowMajor};
-use crate::solver::sparse_kkt::{
-    kkt_residual, FactorisationFailed, Refinement, RowTerm, SparseKkt,
-};
+use crate::solver::sparse_kkt::{FactorisationFailed, Refinement, RowTerm, SparseKkt};
 
 /// Where a variable sits in the block-diagonal `B̂`: its group's first entry in the flat block
 /// storage, the group's size and the variable's index in the group.
@@ -71,15 +71,6 @@ struct TankTerm {
     ik: usize,
 }
 
-/// How the interior point refines its solves with this system: not at all. On eight
-/// Barcelona-size plans one refinement step against the full system changed neither the
-/// objectives nor the iteration count (258 against 259 in all), at the cost of a second solve and
-/// a product with the full system per solve.
-pub const REFINEMENT: Refinement = Refinement {
-    tolerance: 1e-10,
-    max_steps: 0,
-};
-
 /// No slot: an entry below the diagonal of a block, kept once above it.
 const NONE: usize = usize::MAX;
 
@@ -93,11 +84,7 @@ pub struct ReducedKkt {
     nt: usize,
     n_balance: usize,
     n_eq: usize,
-    /// The full Hessian pattern and values, the rows and how they entered: the refinement's
-    /// exact system.
-    p_colptr: Vec<usize>,
-    p_rowval: Vec<usize>,
-    p_values: Vec<f64>,
+    /// The rows, and how each entered the current factorisation.
     rows: RowMajor,
     terms: Vec<RowTerm>,
     /// `B̂`: one dense `nb × nb` block per actuator, then one 3 × 3 block (level, lower and
@@ -127,7 +114,6 @@ pub struct ReducedKkt {
     /// `M_t` of one tank at a time.
     m_t: Vec<f64>,
     reduced: SparseKkt,
-    refinement: Refinement,
     /// Buffers of one solve.
     work: Work,
 }
@@ -143,7 +129,7 @@ struct Work {
 }
 
 impl ReducedKkt {
-    pub fn new(s: &StagewiseStructure, refinement: Refinement) -> Self {
+    pub fn new(s: &StagewiseStructure) -> Self {
         let (np, nt, nu, nb) = (s.horizon, s.n_tanks, s.n_inputs, s.n_blocks);
         let (n, n_b, n_eq) = (s.n_x, s.n_b(), s.n_equalities);
         let mut places = vec![
@@ -317,9 +303,6 @@ impl ReducedKkt {
             nt,
             n_balance,
             n_eq,
-            p_colptr: s.p_colptr.clone(),
-            p_rowval: s.p_rowval.clone(),
-            p_values: vec![0.0; s.p_rowval.len()],
             rows,
             terms: vec![
                 RowTerm {
@@ -343,7 +326,6 @@ impl ReducedKkt {
             reduced_values,
             m_t: vec![0.0; nb * nb],
             reduced,
-            refinement,
             work: Work::default(),
         }
     }
@@ -366,7 +348,7 @@ impl ReducedKkt {
         self.n_b + (1 + side) * self.np * self.nt + j * self.nt + t
     }
 
-    /// One solve through the elimination into `sol`, without refinement.
+    /// One solve through the elimination into `sol`.
     fn solve_once(&mut self, rhs: &[f64], sol: &mut [f64]) {
         let (n, nb, nu, np, nt) = (self.n, self.nb, self.nu, self.np, self.nt);
         let mut w = std::mem::take(&mut self.work);
@@ -470,13 +452,14 @@ impl ReducedKkt {
         self.work = w;
     }
 
-    /// Steps 1 and 2 of the factorisation: `B̂` block by block, then `h̃` and `G_ξξ⁻¹`.
-    fn eliminate_rows_and_slacks(&mut self) -> Result<(), FactorisationFailed> {
+    /// Steps 1 and 2 of the factorisation: `B̂` block by block from the Hessian `p_values`,
+    /// then `h̃` and `G_ξξ⁻¹`.
+    fn eliminate_rows_and_slacks(&mut self, p_values: &[f64]) -> Result<(), FactorisationFailed> {
         self.blocks.fill(0.0);
-        for (k, slots) in self.p_slots.iter().enumerate() {
-            self.blocks[slots[0]] += self.p_values[k];
+        for (slots, &value) in self.p_slots.iter().zip(p_values) {
+            self.blocks[slots[0]] += value;
             if slots[1] != NONE {
-                self.blocks[slots[1]] += self.p_values[k];
+                self.blocks[slots[1]] += value;
             }
         }
         for r in self.n_eq..self.terms.len() {
@@ -539,7 +522,6 @@ impl NewtonSystem for ReducedKkt {
         p_values: &[f64],
         term: &dyn Fn(usize) -> RowTerm,
     ) -> Result<(), FactorisationFailed> {
-        self.p_values.copy_from_slice(p_values);
         for (r, slot) in self.terms.iter_mut().enumerate() {
             *slot = term(r);
             let equality_coupled = slot.coupled && slot.diagonal == 0.0;
@@ -552,7 +534,7 @@ impl NewtonSystem for ReducedKkt {
                 return Err(FactorisationFailed);
             }
         }
-        self.eliminate_rows_and_slacks()?;
+        self.eliminate_rows_and_slacks(p_values)?;
         self.assemble_reduced();
         self.reduced.factor(&self.reduced_values, |_| RowTerm {
             coupled: true,
@@ -563,17 +545,6 @@ impl NewtonSystem for ReducedKkt {
     fn solve(&mut self, rhs: &[f64]) -> Option<Vec<f64>> {
         let mut sol = vec![0.0; rhs.len()];
         self.solve_once(rhs, &mut sol);
-        let scale = linalg::norm_inf(rhs).max(1.0);
-        let mut correction = vec![0.0; rhs.len()];
-        for _ in 0..self.refinement.max_steps {
-            let p = (&self.p_colptr[..], &self.p_rowval[..], &self.p_values[..]);
-            let residual = kkt_residual(p, &self.rows, &self.terms, rhs, &sol);
-            if linalg::norm_inf(&residual) <= self.refinement.tolerance * scale {
-                break;
-            }
-            self.solve_once(&residual, &mut correction);
-            sol.iter_mut().zip(&correction).for_each(|(s, d)| *s += d);
-        }
         sol.iter().all(|v| v.is_finite()).then_some(sol)
     }
 }
@@ -584,6 +555,7 @@ mod tests {
     use crate::blocking::{BlockingMap, Strategy};
     use crate::config::Problem;
     use crate::generate::{generate, GenerateSettings};
+    use crate::solver::sparse_kkt::kkt_residual;
 
     /// A deterministic stream of numbers in [0, 1) (xorshift).
     struct Stream(u64);
@@ -658,7 +630,7 @@ mod tests {
             exact,
         );
         full.factor(&p_values, |r| terms[r]).expect("full factors");
-        let mut reduced = ReducedKkt::new(s, REFINEMENT);
+        let mut reduced = ReducedKkt::new(s);
         assert!(reduced.reduced_dimension() < s.n_x / 2);
         NewtonSystem::factor(&mut reduced, &p_values, &|r| terms[r]).expect("reduced factors");
         let pattern = (&s.p_colptr[..], &s.p_rowval[..], &p_values[..]);
