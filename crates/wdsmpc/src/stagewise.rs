@@ -794,10 +794,6 @@ fn keep_half_of_the_curvature(
         linalg::is_positive_definite_in(trial, n, work)
     };
     if let Some(theta) = largest_fraction(accepts) {
-        for i in 0..n {
-            for k in 0..n {
-                h[(i, k)] += theta * negative[(i, k)];
-            }
-        }
+        linalg::axpy(theta, negative.as_slice(), h.as_mut_slice());
     }
 }

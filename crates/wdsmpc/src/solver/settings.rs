@@ -212,8 +212,8 @@ pub struct SqpSettings {
     /// How the stage-wise OCP is solved (the condensed one always by the SQP).
     pub method: NlpMethod,
     /// Interior-point iterations allowed per start; when no start of a step converges within
-    /// them, every start goes to the SQP (on the
-    /// Barcelona-size network a start takes 40 to 130).
+    /// them, every start goes to the SQP (on the Barcelona-size network a start takes 40 to
+    /// 130).
     pub interior_point_max_iterations: usize,
     /// How the interior-point method solves its Newton systems.
     pub kkt_system: KktForm,

@@ -91,6 +91,9 @@ pub struct ReducedKkt {
     /// upper band slack) per step and tank (step-major), all row-major.
     blocks: Vec<f64>,
     stage_offset: usize,
+    /// Per step and tank (step-major), the columns of its level and its lower and upper band
+    /// slack (the structure's `y_col` and `slack_col`).
+    stage_cols: Vec<[usize; 3]>,
     /// Per entry of the Hessian's pattern, its slot in `blocks` and its mirror's (or `NONE`).
     p_slots: Vec<[usize; 2]>,
     /// Per inequality row `r`, the slots and coefficient products `v_i v_k` of its term
@@ -150,10 +153,12 @@ impl ReducedKkt {
             }
         }
         let stage_offset = nu * nb * nb;
+        let mut stage_cols = Vec::with_capacity(np * nt);
         for j in 0..np {
             for t in 0..nt {
                 let offset = stage_offset + 9 * (j * nt + t);
                 let cols = [s.y_col(j, t), s.slack_col(0, j, t), s.slack_col(1, j, t)];
+                stage_cols.push(cols);
                 for (local, c) in cols.into_iter().enumerate() {
                     places[c] = Place {
                         offset,
@@ -313,6 +318,7 @@ impl ReducedKkt {
             ],
             blocks: vec![0.0; stage_offset + 9 * np * nt],
             stage_offset,
+            stage_cols,
             p_slots,
             pair_start,
             pair_slot,
@@ -340,14 +346,6 @@ impl ReducedKkt {
         self.stage_offset + 9 * (j * self.nt + t)
     }
 
-    fn y(&self, j: usize, t: usize) -> usize {
-        self.n_b + j * self.nt + t
-    }
-
-    fn slack(&self, side: usize, j: usize, t: usize) -> usize {
-        self.n_b + (1 + side) * self.np * self.nt + j * self.nt + t
-    }
-
     /// One solve through the elimination into `sol`.
     fn solve_once(&mut self, rhs: &[f64], sol: &mut [f64]) {
         let (n, nb, nu, np, nt) = (self.n, self.nb, self.nu, self.np, self.nt);
@@ -372,14 +370,15 @@ impl ReducedKkt {
         for j in 0..np {
             for t in 0..nt {
                 let (g, k) = (self.stage_block(j, t), j * nt + t);
+                let [y, lower, upper] = self.stage_cols[k];
                 let inv = self.slack_inverse[k];
-                let rs = [w.rx[self.slack(0, j, t)], w.rx[self.slack(1, j, t)]];
+                let rs = [w.rx[lower], w.rx[upper]];
                 let solved = [
                     inv[0] * rs[0] + inv[1] * rs[1],
                     inv[2] * rs[0] + inv[3] * rs[1],
                 ];
                 let (yl, yh) = (self.blocks[g + 1], self.blocks[g + 2]);
-                w.r_tilde[k] = w.rx[self.y(j, t)] - yl * solved[0] - yh * solved[1];
+                w.r_tilde[k] = w.rx[y] - yl * solved[0] - yh * solved[1];
                 let before = if j > 0 { w.rd[k - nt] } else { 0.0 };
                 w.rd[k] = before + rhs[n + self.n_balance + k];
             }
@@ -427,14 +426,15 @@ impl ReducedKkt {
                 let c = &self.cumulative[j * nb..(j + 1) * nb];
                 let dy = w.rd[k] + linalg::dot(c, &w.per_block);
                 let g = self.stage_block(j, t);
+                let [y, lower, upper] = self.stage_cols[k];
                 let inv = self.slack_inverse[k];
                 let rs = [
-                    w.rx[self.slack(0, j, t)] - self.blocks[g + 3] * dy,
-                    w.rx[self.slack(1, j, t)] - self.blocks[g + 6] * dy,
+                    w.rx[lower] - self.blocks[g + 3] * dy,
+                    w.rx[upper] - self.blocks[g + 6] * dy,
                 ];
-                sol[self.y(j, t)] = dy;
-                sol[self.slack(0, j, t)] = inv[0] * rs[0] + inv[1] * rs[1];
-                sol[self.slack(1, j, t)] = inv[2] * rs[0] + inv[3] * rs[1];
+                sol[y] = dy;
+                sol[lower] = inv[0] * rs[0] + inv[1] * rs[1];
+                sol[upper] = inv[2] * rs[0] + inv[3] * rs[1];
                 let lambda = w.r_tilde[k] - self.curvature[k] * dy + lambda_next;
                 sol[n + self.n_balance + k] = lambda;
                 lambda_next = lambda;
