@@ -5,7 +5,7 @@ mod common;
 
 use wdsmpc::mpc::Mpc;
 use wdsmpc::sim;
-use wdsmpc::solver::{KktForm, NlpMethod, QpFormulation, SqpSettings};
+use wdsmpc::solver::{Correctors, KktForm, NlpMethod, QpFormulation, SqpSettings};
 use wdsmpc::{Problem, Strategy};
 
 /// Total cost, mean plan objective and SQP fallbacks of a closed loop of `steps` steps.
@@ -62,15 +62,22 @@ fn closed_loop_with(
 fn the_reduced_newton_system_gives_the_full_systems_closed_loop() {
     for (tanks, seed) in [(4, 2), (8, 1)] {
         let problem = common::generated_problem(tanks, seed);
-        for strategy in [Strategy::Ib, Strategy::Idib] {
+        for (strategy, correctors) in [
+            (Strategy::Ib, Correctors::Off),
+            (Strategy::Idib, Correctors::Off),
+            (Strategy::Idib, Correctors::On),
+        ] {
             let run = |form: KktForm| {
                 closed_loop_with(&problem, strategy, 6, |s| {
                     s.method = NlpMethod::InteriorPoint;
                     s.kkt_system = form;
+                    s.centrality_correctors = correctors;
                 })
             };
             let (reduced, full) = (run(KktForm::Reduced), run(KktForm::Full));
-            let tag = format!("tanks {tanks} {strategy}: reduced {reduced:?}, full {full:?}");
+            let tag = format!(
+                "tanks {tanks} {strategy} correctors {correctors:?}: reduced {reduced:?}, full {full:?}"
+            );
             assert_eq!(
                 (reduced.2, full.2),
                 (0, 0),

@@ -30,7 +30,10 @@
 //! - **The step.** A predictor (towards `μ = 0`) sets `σ = (μ_aff/μ)³` (at least
 //!   `SIGMA_MIN`) by Mehrotra's rule; a corrector with the second-order term `c = ds∘dy`
 //!   follows on the same factorisation, or the plain Newton step towards `σμ` where the
-//!   correction spoils descent. The primal step is cut to the boundary and then to sufficient
+//!   correction spoils descent. On a system whose solves are cheap next to its factorisation
+//!   ([`NewtonSystem::solves_are_cheap`]), up to two centrality correctors (Gondzio) follow
+//!   where the step is cut short: they aim the products `s_r y_r` that stop it back into a band
+//!   around the target at a longer step. The primal step is cut to the boundary and then to sufficient
 //!   decrease of the merit `f − σμ Σ log s + ν ‖r_p‖₁`; the dual step to the boundary alone.
 //!   Once the barrier has settled at its floor and the full step is taken, the iteration
 //!   converges linearly where the pump curvature was cut; there the step is extended (primal and
@@ -47,7 +50,7 @@ use std::time::Instant;
 use super::info::SqpInfo;
 use super::qp::{Constraints, RowMajor};
 use super::result::{SqpResult, SqpStatus};
-use super::settings::{SqpSettings, StartPoint};
+use super::settings::{Correctors, SqpSettings, StartPoint};
 use super::sparse_kkt::{FactorisationFailed, Refinement, RowTerm, SparseKkt};
 use super::sqp::{finish, SolveEnd, SqpProblem};
 use crate::linalg;
@@ -76,6 +79,15 @@ const SIGMA_MIN: f64 = 0.2;
 /// The barrier target's floor, relative to the duality gap the stop test allows per row
 /// (`gap_allowed`).
 const MU_FLOOR: f64 = 1e-2;
+
+/// Centrality correctors per iteration at most, ...
+const CENTRALITY_CORRECTORS: usize = 2;
+/// ... each aiming at the step `a α + b` (`α` the step so far) ...
+const CORRECTOR_REACH: (f64, f64) = (1.5, 0.1);
+/// ... the products `s_r y_r` there into `[lo, hi]` times the target, ...
+const CENTRALITY_BAND: (f64, f64) = (0.1, 10.0);
+/// ... and kept when the step grows by at least this fraction of the aimed-for growth.
+const CORRECTOR_GAIN: f64 = 0.1;
 
 /// How far each multiplier may stray from `μ / s` (as in IPOPT's `κ_Σ`).
 const MULTIPLIER_SPREAD: f64 = 1e10;
@@ -109,6 +121,9 @@ pub trait NewtonSystem {
     /// Solves the last factored system for `rhs` (`n + m`); `None` when the solution is not
     /// finite.
     fn solve(&mut self, rhs: &[f64]) -> Option<Vec<f64>>;
+    /// Whether a solve costs little next to a factorisation, so that the centrality correctors
+    /// (one solve each) pay for themselves.
+    fn solves_are_cheap(&self) -> bool;
 }
 
 impl NewtonSystem for SparseKkt {
@@ -121,6 +136,12 @@ impl NewtonSystem for SparseKkt {
     }
     fn solve(&mut self, rhs: &[f64]) -> Option<Vec<f64>> {
         SparseKkt::solve(self, rhs)
+    }
+    /// On the Barcelona-size network without blocking the factorisation takes 45 % of an
+    /// iteration and the two solves 13 %: the correctors cut the interior point's instructions
+    /// by 12 % over four plans.
+    fn solves_are_cheap(&self) -> bool {
+        true
     }
 }
 
@@ -208,6 +229,11 @@ pub fn solve_from<P: BarrierProblem>(
             info.message = Some("interior-point KKT factorisation failed".into());
             break;
         }
+        let correctors = match settings.centrality_correctors {
+            Correctors::Auto if kkt_system.solves_are_cheap() => CENTRALITY_CORRECTORS,
+            Correctors::Auto | Correctors::Off => 0,
+            Correctors::On => CENTRALITY_CORRECTORS,
+        };
         let mut newton = |aim: &dyn Fn(usize) -> f64| {
             newton_step(
                 &mut *kkt_system,
@@ -237,14 +263,77 @@ pub fn solve_from<P: BarrierProblem>(
         let target = (sigma * mu).max(floor);
         // Corrector: towards σμ, with the predictor's second-order term; where the correction
         // spoils descent, the plain Newton step towards σμ.
-        let corrected = newton(&|r| it.s[r] + (affine.ds[r] * affine.dy[r] - target) / it.y[r])
+        let mehrotra: Vec<f64> = (0..m)
+            .map(|r| {
+                if r < n_eq {
+                    0.0
+                } else {
+                    it.s[r] + (affine.ds[r] * affine.dy[r] - target) / it.y[r]
+                }
+            })
+            .collect();
+        let corrected = newton(&|r| mehrotra[r])
             .filter(|step| descends(&g, step, &it.s, target, n_eq))
-            .or_else(|| newton(&|r| it.s[r] - target / it.y[r]));
-        let Some(step) = corrected else {
+            .map(|step| (step, mehrotra))
+            .or_else(|| {
+                let plain: Vec<f64> = (0..m)
+                    .map(|r| {
+                        if r < n_eq {
+                            0.0
+                        } else {
+                            it.s[r] - target / it.y[r]
+                        }
+                    })
+                    .collect();
+                newton(&|r| plain[r]).map(|step| (step, plain))
+            });
+        let Some((mut step, mut aim)) = corrected else {
             status = SqpStatus::QpFailed;
             info.message = Some("interior-point step not finite".into());
             break;
         };
+        // Centrality correctors (Gondzio): where a few rows' products s_r y_r, far from the
+        // target, stop the step short, aim those products back into a band around the target at
+        // a longer step, on the same factorisation; kept while the step grows.
+        for _ in 0..correctors {
+            let reach = |step: &Step| {
+                to_boundary(&it.s[n_eq..], &step.ds[n_eq..], TO_BOUNDARY).min(to_boundary(
+                    &it.y[n_eq..],
+                    &step.dy[n_eq..],
+                    TO_BOUNDARY,
+                ))
+            };
+            let alpha = reach(&step);
+            if alpha >= 1.0 {
+                break;
+            }
+            let trial = (CORRECTOR_REACH.0 * alpha + CORRECTOR_REACH.1).min(1.0);
+            let (low, high) = (CENTRALITY_BAND.0 * target, CENTRALITY_BAND.1 * target);
+            let pushed: Vec<f64> = (0..m)
+                .map(|r| {
+                    if r < n_eq {
+                        return 0.0;
+                    }
+                    let v = (it.s[r] + trial * step.ds[r]) * (it.y[r] + trial * step.dy[r]);
+                    let t = if v < low {
+                        low - v
+                    } else if v > high {
+                        (high - v).max(-high)
+                    } else {
+                        0.0
+                    };
+                    aim[r] - t / it.y[r]
+                })
+                .collect();
+            let Some(better) = newton(&|r| pushed[r])
+                .filter(|step| descends(&g, step, &it.s, target, n_eq))
+                .filter(|candidate| reach(candidate) >= alpha + CORRECTOR_GAIN * (trial - alpha))
+            else {
+                break;
+            };
+            step = better;
+            aim = pushed;
+        }
         info.qp_iterations += 1;
         let alpha_d = to_boundary(&it.y[n_eq..], &step.dy[n_eq..], TO_BOUNDARY);
         let mut alpha_p = to_boundary(&it.s[n_eq..], &step.ds[n_eq..], TO_BOUNDARY);

@@ -20,7 +20,7 @@ pub mod workspace;
 pub use info::{SqpInfo, StartReport};
 pub use result::{SqpResult, SqpStatus};
 pub use settings::{
-    KktForm, NlpMethod, QpBackend, QpFormulation, QpSettings, SqpSettings, StartPoint,
+    Correctors, KktForm, NlpMethod, QpBackend, QpFormulation, QpSettings, SqpSettings, StartPoint,
     WorkingSetReuse,
 };
 pub use sqp::{solve, solve_from, CondensedSqp, SqpProblem};

@@ -217,7 +217,22 @@ pub struct SqpSettings {
     pub interior_point_max_iterations: usize,
     /// How the interior-point method solves its Newton systems.
     pub kkt_system: KktForm,
+    /// Whether the interior-point method adds centrality correctors to its steps.
+    pub centrality_correctors: Correctors,
     pub qp: QpSettings,
+}
+
+/// The interior-point method's centrality correctors (Gondzio; see `solver::interior_point`):
+/// one more solve on the iteration's factorisation each, where the step is cut short.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Correctors {
+    /// On the full Newton system, whose solves cost little next to its factorisation; off on
+    /// the reduced one, whose solves pass over every row.
+    #[default]
+    Auto,
+    On,
+    Off,
 }
 
 /// The interior-point method's Newton system on the stage-wise OCP.
@@ -282,6 +297,7 @@ impl Default for SqpSettings {
             method: NlpMethod::Auto,
             interior_point_max_iterations: 200,
             kkt_system: KktForm::Auto,
+            centrality_correctors: Correctors::Auto,
             max_iterations: 50,
             max_backtracks: 30,
             armijo: 1e-4,

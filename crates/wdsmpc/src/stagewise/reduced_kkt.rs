@@ -547,6 +547,12 @@ impl NewtonSystem for ReducedKkt {
         self.solve_once(rhs, &mut sol);
         sol.iter().all(|v| v.is_finite()).then_some(sol)
     }
+    /// Each solve passes over every row to eliminate and recover them, so a corrector costs a
+    /// good part of a factorisation: on four Barcelona idib plans they saved 7 % of the
+    /// iterations and none of the instructions (3.90e9 against 3.88e9).
+    fn solves_are_cheap(&self) -> bool {
+        false
+    }
 }
 
 #[cfg(test)]
