@@ -56,26 +56,27 @@ impl OcpPump {
 /// else ½, ¼, ⅛ of it, else none. The convexification rule of both OCP forms.
 pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat) {
     let n = h.rows();
-    let margin = |h: &Mat, i: usize| 1e-9 * (1.0 + h[(i, i)].abs());
-    let with_fraction = |theta: f64| {
-        let mut trial = h.clone();
-        for i in 0..n {
-            for k in 0..n {
-                trial[(i, k)] = h[(i, k)] + theta * negative[(i, k)];
-            }
+    let margin: Vec<f64> = (0..n).map(|i| 1e-9 * (1.0 + h[(i, i)].abs())).collect();
+    // `h + θ negative` less the margin, into one buffer for every trial.
+    let mut trial = Mat::zeros(n, n);
+    let fill = |trial: &mut Mat, theta: f64| {
+        let sums = h.as_slice().iter().zip(negative.as_slice());
+        for (t, (h, neg)) in trial.as_mut_slice().iter_mut().zip(sums) {
+            *t = h + theta * neg;
         }
-        for i in 0..n {
-            trial[(i, i)] -= margin(h, i);
+        for (i, m) in margin.iter().enumerate() {
+            trial[(i, i)] -= m;
         }
-        trial
     };
-    let Some(theta) = largest_fraction(|theta| linalg::is_positive_definite(&with_fraction(theta)))
-    else {
+    let Some(theta) = largest_fraction(|theta| {
+        fill(&mut trial, theta);
+        linalg::is_positive_definite(&trial)
+    }) else {
         return;
     };
-    let mut trial = with_fraction(theta);
-    for i in 0..n {
-        trial[(i, i)] += margin(h, i);
+    fill(&mut trial, theta);
+    for (i, m) in margin.iter().enumerate() {
+        trial[(i, i)] += m;
     }
     *h = trial;
 }

@@ -167,6 +167,8 @@ pub fn solve_from<P: BarrierProblem>(
     let m = b.len();
     let n_ineq = (m - n_eq).max(1) as f64;
     let mut it = initial_iterate(&a, &b, n_eq, x0, &p.gradient(x0));
+    // The objective at the iterate, carried over from the line search that accepted it.
+    let mut objective = p.objective(&it.x);
     let mut info = SqpInfo::default();
     let mut status = SqpStatus::MaxIterations;
     let mut merit_weight: f64 = 0.0;
@@ -177,7 +179,6 @@ pub fn solve_from<P: BarrierProblem>(
     for _ in 0..=max_iterations {
         // The SQP's stop test at the iterate, with `y` as the multipliers, and the duality gap.
         let g = p.gradient(&it.x);
-        let objective = p.objective(&it.x);
         let ax = rows.mul(&it.x);
         let mut dual = a.tmul(&it.y);
         let residual: Vec<f64> = ax.iter().zip(&b).map(|(ax, b)| ax - b).collect();
@@ -349,7 +350,11 @@ pub fn solve_from<P: BarrierProblem>(
             let barrier = log_sum(&s[n_eq..]);
             f - target * barrier + merit_weight * scale * violation
         };
-        let merit = |x: &[f64], s: &[f64], scale: f64| merit_at(p.objective(x), s, scale);
+        // The merit at a trial point, with the objective there.
+        let merit = |x: &[f64], s: &[f64], scale: f64| {
+            let f = p.objective(x);
+            (merit_at(f, s, scale), f)
+        };
         let phi0 = merit_at(objective, &it.s, 1.0);
         let slope = linalg::dot(&g, &step.dx)
             - target * (n_eq..m).map(|r| step.ds[r] / it.s[r]).sum::<f64>()
@@ -358,16 +363,16 @@ pub fn solve_from<P: BarrierProblem>(
         for _ in 0..=settings.max_backtracks {
             let x: Vec<f64> = axpy_new(&it.x, alpha_p, &step.dx);
             let s: Vec<f64> = axpy_new(&it.s, alpha_p, &step.ds);
-            let phi = merit(&x, &s, 1.0 - alpha_p);
+            let (phi, f) = merit(&x, &s, 1.0 - alpha_p);
             if phi.is_finite() && (slope >= 0.0 || phi <= phi0 + settings.armijo * alpha_p * slope)
             {
-                accepted = Some((x, s, phi));
+                accepted = Some((x, s, phi, f));
                 break;
             }
             alpha_p *= 0.5;
         }
         let settled = alpha_p == 1.0 && alpha_d == 1.0 && target == floor && slope < 0.0;
-        if let Some((_, _, phi1)) = accepted.as_ref().filter(|_| settled) {
+        if let Some((_, _, phi1, _)) = accepted.as_ref().filter(|_| settled) {
             // The barrier has settled and the full step was taken: where the merit is flatter
             // along the step than the model, the step converges linearly; go to the minimiser
             // of the merit's parabola along it, primal and dual alike, inside the boundary.
@@ -392,15 +397,16 @@ pub fn solve_from<P: BarrierProblem>(
             if alpha > 1.25 {
                 let x = axpy_new(&it.x, alpha, &step.dx);
                 let s = axpy_new(&it.s, alpha, &step.ds);
-                let phi = merit(&x, &s, (1.0 - alpha).abs());
+                let (phi, f) = merit(&x, &s, (1.0 - alpha).abs());
                 if phi.is_finite() && phi < *phi1 {
                     trial_y = axpy_new(&it.y, alpha, &step.dy);
-                    accepted = Some((x, s, phi));
+                    accepted = Some((x, s, phi, f));
                 }
             }
         }
         let accepted = accepted
-            .map(|(x, s, _)| {
+            .map(|(x, s, _, f)| {
+                objective = f;
                 it.x = x;
                 it.s = s;
             })
