@@ -33,8 +33,9 @@
 //!   correction spoils descent. On a system whose solves are cheap next to its factorisation
 //!   ([`NewtonSystem::solves_are_cheap`]), up to two centrality correctors (Gondzio) follow
 //!   where the step is cut short: they aim the products `s_r y_r` that stop it back into a band
-//!   around the target at a longer step. The primal step is cut to the boundary and then to sufficient
-//!   decrease of the merit `f − σμ Σ log s + ν ‖r_p‖₁`; the dual step to the boundary alone.
+//!   around the target at a longer step. The primal step is cut to the boundary and then to
+//!   sufficient decrease of the merit `f − σμ Σ log s + ν ‖r_p‖₁`; the dual step to the
+//!   boundary alone.
 //!   Once the barrier has settled at its floor and the full step is taken, the iteration
 //!   converges linearly where the pump curvature was cut; there the step is extended (primal and
 //!   dual) to the minimiser of the merit's parabola along it, up to 10 times and inside the
