@@ -53,8 +53,9 @@ impl OcpPump {
 
 /// Adds as much of the pumps' negative curvature `negative` to the positive definite `h` as
 /// keeps it positive definite (with a margin of `1e-9 (1 + |h_ii|)` on the diagonal): all of it,
-/// else ½, ¼, ⅛ of it, else none. The convexification rule of both OCP forms.
-pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat) {
+/// else ½, ¼, ⅛ of it, else none. The convexification rule of both OCP forms; `fraction_guess`
+/// as in [`largest_fraction_from`].
+pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat, fraction_guess: &mut usize) {
     let n = h.rows();
     let margin: Vec<f64> = (0..n).map(|i| 1e-9 * (1.0 + h[(i, i)].abs())).collect();
     // `h + θ negative` less the margin, into one buffer for every trial.
@@ -68,7 +69,7 @@ pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat) {
             trial[(i, i)] -= m;
         }
     };
-    let Some(theta) = largest_fraction(|theta| {
+    let Some(theta) = largest_fraction_from(fraction_guess, |theta| {
         fill(&mut trial, theta);
         linalg::is_positive_definite(&trial)
     }) else {
@@ -83,15 +84,39 @@ pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat) {
 
 /// The largest of `θ = 1, ½, ¼, ⅛` that `accepts`, if any: how much of a negative curvature a
 /// convexification keeps.
-pub(crate) fn largest_fraction(mut accepts: impl FnMut(f64) -> bool) -> Option<f64> {
-    let mut theta = 1.0;
-    for _ in 0..4 {
-        if accepts(theta) {
-            return Some(theta);
+pub(crate) fn largest_fraction(accepts: impl FnMut(f64) -> bool) -> Option<f64> {
+    largest_fraction_from(&mut 0, accepts)
+}
+
+/// The fractions [`largest_fraction`] tries, largest first.
+const FRACTIONS: [f64; 4] = [1.0, 0.5, 0.25, 0.125];
+
+/// [`largest_fraction`], the search beginning at `guess` (the index in [`FRACTIONS`] of the last
+/// answer, `4` for none) and moving up or down from it; `guess` is set to this answer. The
+/// answer is the same from any guess, since a convexification test that holds for one `θ` holds
+/// for every smaller one (the negative part is negative semidefinite); where it repeats from
+/// one call to the next, as between the QPs of one SQP solve, it takes one or two tests instead
+/// of up to four.
+pub(crate) fn largest_fraction_from(
+    guess: &mut usize,
+    mut accepts: impl FnMut(f64) -> bool,
+) -> Option<f64> {
+    let start = (*guess).min(FRACTIONS.len() - 1);
+    let found = if accepts(FRACTIONS[start]) {
+        let mut k = start;
+        while k > 0 && accepts(FRACTIONS[k - 1]) {
+            k -= 1;
         }
-        theta *= 0.5;
-    }
-    None
+        k
+    } else {
+        let mut k = start + 1;
+        while k < FRACTIONS.len() && !accepts(FRACTIONS[k]) {
+            k += 1;
+        }
+        k
+    };
+    *guess = found;
+    FRACTIONS.get(found).copied()
 }
 
 /// What a constraint row bounds.
@@ -790,6 +815,8 @@ impl OcpInstance {
     /// block. Returns the diagonal of the slack block; the dense `z` block goes to `h_dense`.
     /// With `with_levels == false` the level term `2 w_s GhᵀGh` is left out (the lifted QP
     /// carries it on its level variables) and the rest is made positive definite on its own.
+    /// `fraction_guess` is where the search for the fraction begins ([`largest_fraction_from`];
+    /// any value gives the same Hessian).
     pub fn convexified_hessian(
         &self,
         s: &OcpStructure,
@@ -797,6 +824,7 @@ impl OcpInstance {
         regularization: f64,
         with_levels: bool,
         h_dense: &mut Mat,
+        fraction_guess: &mut usize,
     ) -> Vec<f64> {
         let z = &w[..s.n_z];
         h_dense.clone_from(if with_levels {
@@ -832,7 +860,7 @@ impl OcpInstance {
             h_dense[(i, i)] += regularization;
         }
         if any_negative {
-            add_negative_curvature(h_dense, &negative);
+            add_negative_curvature(h_dense, &negative, fraction_guess);
         }
         vec![2.0 * s.slack.quadratic; s.n_w - s.n_z]
     }
@@ -863,4 +891,40 @@ fn affine(m: &Mat, z: &[f64], off: &[f64]) -> Vec<f64> {
     let mut out = m.mul_vec(z);
     linalg::axpy(1.0, off, &mut out);
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// From every guess, the search finds what the search from the largest fraction down
+    /// finds, for every threshold of a monotone test (none passes, up to all pass), and leaves
+    /// the answer as the next guess; a repeated answer costs one or two tests.
+    #[test]
+    fn the_fraction_search_gives_the_same_answer_from_any_guess() {
+        let thresholds = [0.0, 0.125, 0.25, 0.5, 1.0];
+        for threshold in thresholds {
+            let want = FRACTIONS.iter().copied().find(|&theta| theta <= threshold);
+            let index = want.map_or(FRACTIONS.len(), |w| {
+                FRACTIONS.iter().position(|&f| f == w).expect("a fraction")
+            });
+            for start in 0..=FRACTIONS.len() {
+                let mut guess = start;
+                let mut tests = 0;
+                let got = largest_fraction_from(&mut guess, |theta| {
+                    tests += 1;
+                    theta <= threshold
+                });
+                assert_eq!(got, want, "threshold {threshold}, guess {start}");
+                assert_eq!(guess, index, "threshold {threshold}, guess {start}");
+                if start == index {
+                    assert!(
+                        tests <= 2,
+                        "threshold {threshold}: {tests} tests from its own answer"
+                    );
+                }
+            }
+            assert_eq!(largest_fraction(|theta| theta <= threshold), want);
+        }
+    }
 }

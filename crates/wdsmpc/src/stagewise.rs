@@ -653,7 +653,7 @@ impl StagewiseInstance {
                 let (trial, work) = (&mut ws.scratch.0, &mut ws.scratch.1);
                 keep_half_of_the_curvature(&mut ws.block, &negative, trial, work);
             } else if any_negative {
-                add_negative_curvature(&mut ws.block, &negative);
+                add_negative_curvature(&mut ws.block, &negative, &mut 0);
             }
             write(&mut ws.p_values, &ws.block, p.input, &s.pump_pattern);
         }

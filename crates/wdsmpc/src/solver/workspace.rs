@@ -21,6 +21,9 @@ pub struct SqpWorkspace {
     /// starting point is far from feasible (see [`super::qp::QpSolver::solve_near`]): another
     /// start's point. Taken by that QP.
     pub feasible_hint: Option<Vec<f64>>,
+    /// Where the convexification's search for the fraction of negative curvature it keeps
+    /// begins: the last answer (it does not change the Hessian, only the tests it takes).
+    pub fraction_guess: usize,
 }
 
 impl SqpWorkspace {
@@ -67,6 +70,7 @@ impl SqpWorkspace {
             lifted,
             step_form,
             feasible_hint: None,
+            fraction_guess: 0,
         }
     }
 }
