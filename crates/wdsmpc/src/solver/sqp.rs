@@ -46,9 +46,13 @@ pub trait SqpProblem {
         a.violation_l1(x, b, n_eq)
     }
     fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals {
+        self.kkt_residuals_at(x, &self.gradient(x), y)
+    }
+    /// [`Self::kkt_residuals`] with the gradient `g` at `x` already at hand.
+    fn kkt_residuals_at(&self, x: &[f64], g: &[f64], y: &[f64]) -> KktResiduals {
         let (a, b, n_eq) = self.rows();
         let r = a.residuals(x, b);
-        KktResiduals::of(&self.gradient(x), &a.tmul(y), &r, y, n_eq, b)
+        KktResiduals::of(g, &a.tmul(y), &r, y, n_eq, b)
     }
     /// The largest step `α ≥ 1` along `d` from `x` that stays feasible (see [`max_step_of`]).
     fn max_step(&self, x: &[f64], d: &[f64]) -> f64 {
@@ -129,11 +133,14 @@ pub fn solve_from(
     let mut mu: f64 = 1.0;
     let mut info = SqpInfo::default();
     let mut status = SqpStatus::MaxIterations;
-    let mut kkt = p.kkt_residuals(&w, &y);
+    // The gradient at `w`, and its objective and ℓ1 violation when the line search that
+    // accepted it computed them: each is needed again by the next iteration.
+    let mut g = p.gradient(&w);
+    let mut at_w: Option<(f64, f64)> = None;
+    let mut kkt = p.kkt_residuals_at(&w, &g, &y);
     for _ in 0..settings.max_iterations {
         info.iterations += 1;
         // Linearise, build and solve the QP.
-        let g = p.gradient(&w);
         let qp = p.qp_step(&w, &g, settings);
         info.qp_iterations += qp.iterations as usize;
         info.qp_rescues += usize::from(qp.rescued);
@@ -153,22 +160,24 @@ pub fn solve_from(
         let d = qp.x;
         // Line search on the ℓ1 merit function.
         mu = mu.max(1.1 * linalg::norm_inf(&qp.y));
-        let viol = p.violation_l1(&w);
-        let phi0 = p.objective(&w) + mu * viol;
+        let (f0, viol) = at_w.unwrap_or_else(|| (p.objective(&w), p.violation_l1(&w)));
+        let phi0 = f0 + mu * viol;
         let slope = linalg::dot(&g, &d) - mu * viol;
         let mut alpha = 1.0;
         let mut accepted = None;
         for _ in 0..=settings.max_backtracks {
             let trial: Vec<f64> = w.iter().zip(&d).map(|(w, d)| w + alpha * d).collect();
-            let phi = p.objective(&trial) + mu * p.violation_l1(&trial);
+            let (f, v) = (p.objective(&trial), p.violation_l1(&trial));
+            let phi = f + mu * v;
             if phi.is_finite() && phi <= phi0 + settings.armijo * alpha * slope.min(0.0) {
-                accepted = Some((trial, phi));
+                accepted = Some((trial, phi, Some((f, v))));
                 break;
             }
             alpha *= 0.5;
         }
         let extrapolating = settings.extrapolation && p.extrapolates();
-        if let Some((full, phi_full)) = accepted.as_ref().filter(|_| alpha == 1.0 && extrapolating)
+        if let Some((full, phi_full, _)) =
+            accepted.as_ref().filter(|_| alpha == 1.0 && extrapolating)
         {
             // A full step that passes the stop test is taken as it is: the QP step is accurate
             // on the directions the model gets right, and going further would spoil them.
@@ -177,13 +186,13 @@ pub fn solve_from(
                 extrapolate(p, &w, &d, &g, full, *phi_full, mu).filter(|_| !done)
             {
                 alpha = a;
-                accepted = Some((trial, 0.0));
+                accepted = Some((trial, 0.0, None));
             }
         }
-        let Some((next, _)) = accepted else {
+        let Some((next, _, known)) = accepted else {
             // A step too short for the merit to tell apart from rounding: the current point is
             // a KKT point of the QP, and the QP's multipliers may already certify it.
-            let kkt_qp = p.kkt_residuals(&w, &qp.y);
+            let kkt_qp = p.kkt_residuals_at(&w, &g, &qp.y);
             if kkt_qp.max() <= settings.kkt_tolerance {
                 kkt = kkt_qp;
                 y.clone_from(&qp.y);
@@ -199,15 +208,17 @@ pub fn solve_from(
         };
         // Update.
         w = next;
+        at_w = known;
+        g = p.gradient(&w);
         for (yi, qi) in y.iter_mut().zip(&qp.y) {
             *yi += alpha.min(1.0) * (qi - *yi);
         }
         // Test convergence at the new point, with the better of the damped multipliers and
         // the QP's own (after a short step the damped ones lag behind; either is a valid
         // certificate, and `y` serves only this test).
-        kkt = p.kkt_residuals(&w, &y);
+        kkt = p.kkt_residuals_at(&w, &g, &y);
         if alpha < 1.0 && extrapolating {
-            let kkt_qp = p.kkt_residuals(&w, &qp.y);
+            let kkt_qp = p.kkt_residuals_at(&w, &g, &qp.y);
             if kkt_qp.max() < kkt.max() {
                 kkt = kkt_qp;
                 y.clone_from(&qp.y);
