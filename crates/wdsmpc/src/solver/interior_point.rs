@@ -265,28 +265,18 @@ pub fn solve_from<P: BarrierProblem>(
         let target = (sigma * mu).max(floor);
         // Corrector: towards σμ, with the predictor's second-order term; where the correction
         // spoils descent, the plain Newton step towards σμ.
-        let mehrotra: Vec<f64> = (0..m)
-            .map(|r| {
-                if r < n_eq {
-                    0.0
-                } else {
-                    it.s[r] + (affine.ds[r] * affine.dy[r] - target) / it.y[r]
-                }
-            })
-            .collect();
+        // Each step's aim per inequality row (the equality rows have none).
+        let aims = |aim: &dyn Fn(usize) -> f64| -> Vec<f64> {
+            (0..m)
+                .map(|r| if r < n_eq { 0.0 } else { aim(r) })
+                .collect()
+        };
+        let mehrotra = aims(&|r| it.s[r] + (affine.ds[r] * affine.dy[r] - target) / it.y[r]);
         let corrected = newton(&|r| mehrotra[r])
             .filter(|step| descends(&g, step, &it.s, target, n_eq))
             .map(|step| (step, mehrotra))
             .or_else(|| {
-                let plain: Vec<f64> = (0..m)
-                    .map(|r| {
-                        if r < n_eq {
-                            0.0
-                        } else {
-                            it.s[r] - target / it.y[r]
-                        }
-                    })
-                    .collect();
+                let plain = aims(&|r| it.s[r] - target / it.y[r]);
                 newton(&|r| plain[r]).map(|step| (step, plain))
             });
         let Some((mut step, mut aim)) = corrected else {
@@ -311,22 +301,17 @@ pub fn solve_from<P: BarrierProblem>(
             }
             let trial = (CORRECTOR_REACH.0 * alpha + CORRECTOR_REACH.1).min(1.0);
             let (low, high) = (CENTRALITY_BAND.0 * target, CENTRALITY_BAND.1 * target);
-            let pushed: Vec<f64> = (0..m)
-                .map(|r| {
-                    if r < n_eq {
-                        return 0.0;
-                    }
-                    let v = (it.s[r] + trial * step.ds[r]) * (it.y[r] + trial * step.dy[r]);
-                    let t = if v < low {
-                        low - v
-                    } else if v > high {
-                        (high - v).max(-high)
-                    } else {
-                        0.0
-                    };
-                    aim[r] - t / it.y[r]
-                })
-                .collect();
+            let pushed = aims(&|r| {
+                let v = (it.s[r] + trial * step.ds[r]) * (it.y[r] + trial * step.dy[r]);
+                let t = if v < low {
+                    low - v
+                } else if v > high {
+                    (high - v).max(-high)
+                } else {
+                    0.0
+                };
+                aim[r] - t / it.y[r]
+            });
             let Some(better) = newton(&|r| pushed[r])
                 .filter(|step| descends(&g, step, &it.s, target, n_eq))
                 .filter(|candidate| reach(candidate) >= alpha + CORRECTOR_GAIN * (trial - alpha))
