@@ -433,6 +433,7 @@ impl StagewiseStructure {
             p_values: vec![0.0; self.p_rowval.len()],
             block: Mat::zeros(self.n_blocks, self.n_blocks),
             scratch: (Vec::new(), Vec::new()),
+            exact_curvature: false,
         }
     }
 }
@@ -456,6 +457,8 @@ pub struct StagewiseWorkspace {
     block: Mat,
     /// Scratch space of the curvature rule.
     scratch: (Vec<f64>, Vec<f64>),
+    /// Whether the interior point's next Hessian keeps all of the pumps' curvature.
+    exact_curvature: bool,
 }
 
 impl StagewiseInstance {
@@ -649,7 +652,9 @@ impl StagewiseInstance {
                     add_outer(&mut negative, concave, &s.s_terms[j]);
                 }
             }
-            if any_negative && barrier.is_some() {
+            if any_negative && barrier.is_some() && ws.exact_curvature {
+                linalg::axpy(1.0, negative.as_slice(), ws.block.as_mut_slice());
+            } else if any_negative && barrier.is_some() {
                 let (trial, work) = (&mut ws.scratch.0, &mut ws.scratch.1);
                 keep_half_of_the_curvature(&mut ws.block, &negative, trial, work);
             } else if any_negative {
@@ -741,6 +746,17 @@ impl BarrierProblem for StagewiseSqp<'_> {
         self.inst
             .fill_hessian(self.s, x, reg, Some(barrier), self.ws);
         self.ws.p_values.clone()
+    }
+    fn exact_hessian(
+        &mut self,
+        x: &[f64],
+        settings: &SqpSettings,
+        barrier: &[f64],
+    ) -> Option<Vec<f64>> {
+        self.ws.exact_curvature = true;
+        let hessian = self.hessian(x, settings, barrier);
+        self.ws.exact_curvature = false;
+        Some(hessian)
     }
     fn condensed_rows(&self) -> &[bool] {
         &self.s.pump_bound

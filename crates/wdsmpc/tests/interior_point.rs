@@ -5,7 +5,7 @@ mod common;
 
 use wdsmpc::mpc::Mpc;
 use wdsmpc::sim;
-use wdsmpc::solver::{Correctors, KktForm, NlpMethod, QpFormulation, SqpSettings};
+use wdsmpc::solver::{KktForm, NlpMethod, QpFormulation, SqpSettings, Switch};
 use wdsmpc::{Problem, Strategy};
 
 /// Total cost, mean plan objective and SQP fallbacks of a closed loop of `steps` steps.
@@ -15,20 +15,20 @@ fn closed_loop(
     method: NlpMethod,
     steps: usize,
 ) -> (f64, f64, usize) {
-    let (cost, objectives, fallbacks) =
+    let (cost, objectives, fallbacks, _) =
         closed_loop_with(problem, strategy, steps, |s| s.method = method);
     let mean = objectives.iter().sum::<f64>() / steps as f64;
     (cost, mean, fallbacks)
 }
 
-/// Total cost, each step's plan objective and the SQP fallbacks of a closed loop of `steps`
-/// stage-wise steps, with the solver settings `adjust` leaves.
+/// Total cost, each step's plan objective, the SQP fallbacks and the iterations of a closed
+/// loop of `steps` stage-wise steps, with the solver settings `adjust` leaves.
 fn closed_loop_with(
     problem: &Problem,
     strategy: Strategy,
     steps: usize,
     adjust: impl Fn(&mut SqpSettings),
-) -> (f64, Vec<f64>, usize) {
+) -> (f64, Vec<f64>, usize, usize) {
     let mut problem = problem.clone();
     problem.scenario.simulation_steps = steps;
     let mut controller = problem.controller.clone();
@@ -49,7 +49,8 @@ fn closed_loop_with(
     let cost = run.records.iter().map(|r| r.stage_cost).sum();
     let objectives = run.records.iter().map(|r| r.plan_objective).collect();
     let fallbacks = run.records.iter().map(|r| r.sqp_fallbacks).sum();
-    (cost, objectives, fallbacks)
+    let iterations = run.records.iter().map(|r| r.sqp_iterations).sum();
+    (cost, objectives, fallbacks, iterations)
 }
 
 /// The reduced Newton system (levels, slacks and inequality rows eliminated) gives the
@@ -63,15 +64,18 @@ fn the_reduced_newton_system_gives_the_full_systems_closed_loop() {
     for (tanks, seed) in [(4, 2), (8, 1)] {
         let problem = common::generated_problem(tanks, seed);
         for (strategy, correctors) in [
-            (Strategy::Ib, Correctors::Off),
-            (Strategy::Idib, Correctors::Off),
-            (Strategy::Idib, Correctors::On),
+            (Strategy::Ib, Switch::Off),
+            (Strategy::Idib, Switch::Off),
+            (Strategy::Idib, Switch::On),
         ] {
             let run = |form: KktForm| {
                 closed_loop_with(&problem, strategy, 6, |s| {
                     s.method = NlpMethod::InteriorPoint;
                     s.kkt_system = form;
                     s.centrality_correctors = correctors;
+                    // The exact Hessian is refused on the full system where the reduced one
+                    // takes it; the comparison is of the same iteration.
+                    s.exact_curvature = Switch::Off;
                 })
             };
             let (reduced, full) = (run(KktForm::Reduced), run(KktForm::Full));
@@ -92,6 +96,43 @@ fn the_reduced_newton_system_gives_the_full_systems_closed_loop() {
             );
         }
     }
+}
+
+/// Near its end the interior point tries the Hessian with all of the pumps' curvature and keeps
+/// it where the reduced system's factorisation shows the step convex: the closed loop ends at
+/// the same plans in fewer iterations. Measured (6 steps, without and with): 8 tanks 257 and
+/// 253 iterations, costs 79.246296 and 79.246248, plan objectives within 4.2e-7; 4 tanks the
+/// same 231 iterations and plans (no exact step was taken there).
+#[test]
+fn the_exact_curvature_near_the_end_keeps_the_plans_and_saves_iterations() {
+    let mut saved = 0;
+    for (tanks, seed) in [(4, 2), (8, 1)] {
+        let problem = common::generated_problem(tanks, seed);
+        let run = |exact: Switch| {
+            closed_loop_with(&problem, Strategy::Idib, 6, |s| {
+                s.method = NlpMethod::InteriorPoint;
+                s.kkt_system = KktForm::Reduced;
+                s.exact_curvature = exact;
+            })
+        };
+        let (without, with) = (run(Switch::Off), run(Switch::On));
+        let tag = format!("tanks {tanks}: without {without:?}, with {with:?}");
+        assert_eq!(
+            (without.2, with.2),
+            (0, 0),
+            "{tag}: starts handed to the SQP"
+        );
+        for (a, b) in without.1.iter().zip(&with.1) {
+            assert!((a - b).abs() <= 1e-5 * a.abs(), "{tag}: plan objectives");
+        }
+        assert!(
+            (without.0 - with.0).abs() <= 1e-5 * without.0.abs(),
+            "{tag}: closed-loop cost"
+        );
+        assert!(with.3 <= without.3, "{tag}: iterations");
+        saved += without.3 - with.3;
+    }
+    assert!(saved > 0, "no iteration saved");
 }
 
 #[test]

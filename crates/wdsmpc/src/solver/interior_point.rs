@@ -51,7 +51,7 @@ use std::time::Instant;
 use super::info::SqpInfo;
 use super::qp::{Constraints, RowMajor};
 use super::result::{SqpResult, SqpStatus};
-use super::settings::{Correctors, SqpSettings, StartPoint};
+use super::settings::{SqpSettings, StartPoint};
 use super::sparse_kkt::{FactorisationFailed, Refinement, RowTerm, SparseKkt};
 use super::sqp::{finish, SolveEnd, SqpProblem};
 use crate::linalg;
@@ -90,6 +90,9 @@ const CENTRALITY_BAND: (f64, f64) = (0.1, 10.0);
 /// ... and kept when the step grows by at least this fraction of the aimed-for growth.
 const CORRECTOR_GAIN: f64 = 0.1;
 
+/// Where the exact Hessian is tried: the barrier target within this factor of its floor.
+const EXACT_NEAR_END: f64 = 10.0;
+
 /// How far each multiplier may stray from `μ / s` (as in IPOPT's `κ_Σ`).
 const MULTIPLIER_SPREAD: f64 = 1e10;
 
@@ -100,6 +103,15 @@ pub trait BarrierProblem: SqpProblem {
     /// with the barrier terms `Σ_r w_r a_r a_rᵀ` of the [`Self::condensed_rows`] added
     /// (`barrier[r] = y_r / s_r`).
     fn hessian(&mut self, x: &[f64], settings: &SqpSettings, barrier: &[f64]) -> Vec<f64>;
+    /// The same Hessian without convexification, where the problem has one to offer.
+    fn exact_hessian(
+        &mut self,
+        _x: &[f64],
+        _settings: &SqpSettings,
+        _barrier: &[f64],
+    ) -> Option<Vec<f64>> {
+        None
+    }
     /// The rows whose barrier term the Hessian carries; they are left out of the KKT system
     /// and their step recovered from `dx`.
     fn condensed_rows(&self) -> &[bool];
@@ -125,6 +137,12 @@ pub trait NewtonSystem {
     /// Whether a solve costs little next to a factorisation, so that the centrality correctors
     /// (one solve each) pay for themselves.
     fn solves_are_cheap(&self) -> bool;
+    /// Whether the last factorisation had the inertia of a convex step (every pivot of the
+    /// sign its variable or row asks for).
+    fn inertia_is_right(&self) -> bool;
+    /// Whether trying the exact Hessian near the end pays on this system (for
+    /// `exact_curvature = "auto"`).
+    fn exact_curvature_pays(&self) -> bool;
 }
 
 impl NewtonSystem for SparseKkt {
@@ -143,6 +161,14 @@ impl NewtonSystem for SparseKkt {
     /// by 12 % over four plans.
     fn solves_are_cheap(&self) -> bool {
         true
+    }
+    fn inertia_is_right(&self) -> bool {
+        SparseKkt::inertia_is_right(self)
+    }
+    /// On the Barcelona-size network without blocking, every exact Hessian tried was refused
+    /// (16 plans: the same iterations, 7 % more instructions for the refused factorisations).
+    fn exact_curvature_pays(&self) -> bool {
+        false
     }
 }
 
@@ -197,7 +223,6 @@ pub fn solve_from<P: BarrierProblem>(
         let weight: Vec<f64> = (0..m)
             .map(|r| if r < n_eq { 0.0 } else { it.y[r] / it.s[r] })
             .collect();
-        let hessian = p.hessian(&it.x, settings, &weight);
         let primal: Vec<f64> = (0..m)
             .map(|r| residual[r] + if r < n_eq { 0.0 } else { it.s[r] })
             .collect();
@@ -210,31 +235,50 @@ pub fn solve_from<P: BarrierProblem>(
                 it.s[r] / it.y[r]
             }
         };
-        let kkt_system = p.kkt(settings);
-        if kkt_system
-            .factor(&hessian, &|r| {
-                if condensed[r] {
-                    RowTerm {
-                        coupled: false,
-                        diagonal: 1.0,
-                    }
-                } else {
-                    RowTerm {
-                        coupled: true,
-                        diagonal: diagonal(r),
-                    }
+        let term = |r: usize| {
+            if condensed[r] {
+                RowTerm {
+                    coupled: false,
+                    diagonal: 1.0,
                 }
-            })
-            .is_err()
-        {
-            status = SqpStatus::QpFailed;
-            info.message = Some("interior-point KKT factorisation failed".into());
-            break;
+            } else {
+                RowTerm {
+                    coupled: true,
+                    diagonal: diagonal(r),
+                }
+            }
+        };
+        // Near the end, the Hessian with all of the pumps' curvature where the factorisation
+        // shows the step convex (the convexified one converges linearly there); else, or when
+        // refused, the convexified one.
+        let near_end = mu <= EXACT_NEAR_END * floor;
+        let mut exact_taken = false;
+        if near_end {
+            let exact_pays = p.kkt(settings).exact_curvature_pays();
+            if settings.exact_curvature.resolve(exact_pays) {
+                if let Some(exact) = p.exact_hessian(&it.x, settings, &weight) {
+                    let kkt_system = p.kkt(settings);
+                    exact_taken =
+                        kkt_system.factor(&exact, &term).is_ok() && kkt_system.inertia_is_right();
+                }
+            }
         }
-        let correctors = match settings.centrality_correctors {
-            Correctors::Auto if kkt_system.solves_are_cheap() => CENTRALITY_CORRECTORS,
-            Correctors::Auto | Correctors::Off => 0,
-            Correctors::On => CENTRALITY_CORRECTORS,
+        if !exact_taken {
+            let hessian = p.hessian(&it.x, settings, &weight);
+            if p.kkt(settings).factor(&hessian, &term).is_err() {
+                status = SqpStatus::QpFailed;
+                info.message = Some("interior-point KKT factorisation failed".into());
+                break;
+            }
+        }
+        let kkt_system = p.kkt(settings);
+        let correctors = if settings
+            .centrality_correctors
+            .resolve(kkt_system.solves_are_cheap())
+        {
+            CENTRALITY_CORRECTORS
+        } else {
+            0
         };
         let mut newton = |aim: &dyn Fn(usize) -> f64| {
             newton_step(

@@ -20,7 +20,7 @@ pub mod workspace;
 pub use info::{SqpInfo, StartReport};
 pub use result::{SqpResult, SqpStatus};
 pub use settings::{
-    Correctors, KktForm, NlpMethod, QpBackend, QpFormulation, QpSettings, SqpSettings, StartPoint,
+    KktForm, NlpMethod, QpBackend, QpFormulation, QpSettings, SqpSettings, StartPoint, Switch,
     WorkingSetReuse,
 };
 pub use sqp::{solve, solve_from, CondensedSqp, SqpProblem};

@@ -217,22 +217,39 @@ pub struct SqpSettings {
     pub interior_point_max_iterations: usize,
     /// How the interior-point method solves its Newton systems.
     pub kkt_system: KktForm,
-    /// Whether the interior-point method adds centrality correctors to its steps.
-    pub centrality_correctors: Correctors,
+    /// Whether the interior-point method adds centrality correctors (Gondzio) to its steps:
+    /// one more solve on the iteration's factorisation each, where the step is cut short.
+    /// `auto`: on the full Newton system, whose solves cost little next to its factorisation;
+    /// off on the reduced one, whose solves pass over every row.
+    pub centrality_correctors: Switch,
+    /// Whether, near its end (the barrier within ten times its floor), the interior-point
+    /// method tries the Hessian with all of the pumps' curvature, kept where the factorisation
+    /// shows the step convex. `auto`: on the reduced Newton system; on the full one Barcelona's
+    /// exact Hessians were refused at every try.
+    pub exact_curvature: Switch,
     pub qp: QpSettings,
 }
 
-/// The interior-point method's centrality correctors (Gondzio; see `solver::interior_point`):
-/// one more solve on the iteration's factorisation each, where the step is cut short.
+/// A choice the solver makes itself (`auto`, as each setting documents), or one the
+/// configuration forces.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
-pub enum Correctors {
-    /// On the full Newton system, whose solves cost little next to its factorisation; off on
-    /// the reduced one, whose solves pass over every row.
+pub enum Switch {
     #[default]
     Auto,
     On,
     Off,
+}
+
+impl Switch {
+    /// Whether it is on, `auto` resolved to `auto_means`.
+    pub fn resolve(self, auto_means: bool) -> bool {
+        match self {
+            Switch::Auto => auto_means,
+            Switch::On => true,
+            Switch::Off => false,
+        }
+    }
 }
 
 /// The interior-point method's Newton system on the stage-wise OCP.
@@ -297,7 +314,8 @@ impl Default for SqpSettings {
             method: NlpMethod::Auto,
             interior_point_max_iterations: 200,
             kkt_system: KktForm::Auto,
-            centrality_correctors: Correctors::Auto,
+            centrality_correctors: Switch::Auto,
+            exact_curvature: Switch::Auto,
             max_iterations: 50,
             max_backtracks: 30,
             armijo: 1e-4,

@@ -199,6 +199,14 @@ impl SparseKkt {
         sol.iter().all(|v| v.is_finite()).then_some(sol)
     }
 
+    /// Whether the last factorisation met every pivot with the sign it was given (no pivot
+    /// replaced by the regularisation): then the system has the inertia of those signs.
+    pub fn inertia_is_right(&self) -> bool {
+        self.factor
+            .as_ref()
+            .is_some_and(|f| f.regularize_count() == 0)
+    }
+
     /// `rhs − K [x; y]` with `K` the system without the regularisation.
     fn exact_residual(&self, rhs: &[f64], sol: &[f64]) -> Vec<f64> {
         let p = (&self.p_colptr[..], &self.p_rowval[..], &self.p_values[..]);

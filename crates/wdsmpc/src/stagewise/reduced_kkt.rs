@@ -553,6 +553,17 @@ impl NewtonSystem for ReducedKkt {
     fn solves_are_cheap(&self) -> bool {
         false
     }
+    /// What is eliminated has its right inertia by construction (the inequality rows, the
+    /// levels against the dynamics rows) or by a check (the slacks' 2 × 2 blocks), so the
+    /// reduced system's inertia decides.
+    fn inertia_is_right(&self) -> bool {
+        self.reduced.inertia_is_right()
+    }
+    /// Barcelona idib, 16 plans: 514 → 451 iterations with the same objectives; 4 plans:
+    /// 3.82e9 → 3.32e9 instructions.
+    fn exact_curvature_pays(&self) -> bool {
+        true
+    }
 }
 
 #[cfg(test)]
