@@ -26,7 +26,10 @@
 //!   problem's [`BarrierProblem::condensed_rows`] added, those rows being left out of the system
 //!   (their `dy` follows from `dx`). In the stage-wise OCP these are the pumps' flow bounds, so
 //!   each pump's block is convexified together with its own barrier: near a bound the barrier's
-//!   curvature makes room for the pump's negative curvature, which the SQP has to drop.
+//!   curvature makes room for the pump's negative curvature, which the SQP has to drop. Near
+//!   the end (the barrier target within `EXACT_NEAR_END` times its floor) the exact Hessian
+//!   ([`BarrierProblem::exact_hessian`]) is factored first and kept where every pivot has its
+//!   sign ([`NewtonSystem::inertia_is_right`]): there the convexified one converges linearly.
 //! - **The step.** A predictor (towards `μ = 0`) sets `σ = (μ_aff/μ)³` (at least
 //!   `SIGMA_MIN`) by Mehrotra's rule; a corrector with the second-order term `c = ds∘dy`
 //!   follows on the same factorisation, or the plain Newton step towards `σμ` where the
