@@ -53,6 +53,30 @@ fn closed_loop_with(
     (cost, objectives, fallbacks, iterations)
 }
 
+/// Both closed loops of [`closed_loop_with`] converged every start without the SQP, and `run`'s
+/// plan objectives and total cost are those of `reference` to 1e-5 of the reference's.
+fn assert_same_closed_loop(
+    tag: &str,
+    run: &(f64, Vec<f64>, usize, usize),
+    reference: &(f64, Vec<f64>, usize, usize),
+) {
+    assert_eq!(
+        (run.2, reference.2),
+        (0, 0),
+        "{tag}: starts handed to the SQP"
+    );
+    for (got, want) in run.1.iter().zip(&reference.1) {
+        assert!(
+            (got - want).abs() <= 1e-5 * want.abs(),
+            "{tag}: plan objectives"
+        );
+    }
+    assert!(
+        (run.0 - reference.0).abs() <= 1e-5 * reference.0.abs(),
+        "{tag}: closed-loop cost"
+    );
+}
+
 /// The reduced Newton system (levels, slacks and inequality rows eliminated) gives the
 /// interior point the same steps as the full one to rounding, so plans and closed loop agree
 /// to the stop test's tolerance (1e-6): the two stop at different points within it. Measured:
@@ -82,18 +106,7 @@ fn the_reduced_newton_system_gives_the_full_systems_closed_loop() {
             let tag = format!(
                 "tanks {tanks} {strategy} correctors {correctors:?}: reduced {reduced:?}, full {full:?}"
             );
-            assert_eq!(
-                (reduced.2, full.2),
-                (0, 0),
-                "{tag}: starts handed to the SQP"
-            );
-            for (r, f) in reduced.1.iter().zip(&full.1) {
-                assert!((r - f).abs() <= 1e-5 * f.abs(), "{tag}: plan objectives");
-            }
-            assert!(
-                (reduced.0 - full.0).abs() <= 1e-5 * full.0.abs(),
-                "{tag}: closed-loop cost"
-            );
+            assert_same_closed_loop(&tag, &reduced, &full);
         }
     }
 }
@@ -117,18 +130,7 @@ fn the_exact_curvature_near_the_end_keeps_the_plans_and_saves_iterations() {
         };
         let (without, with) = (run(Switch::Off), run(Switch::On));
         let tag = format!("tanks {tanks}: without {without:?}, with {with:?}");
-        assert_eq!(
-            (without.2, with.2),
-            (0, 0),
-            "{tag}: starts handed to the SQP"
-        );
-        for (a, b) in without.1.iter().zip(&with.1) {
-            assert!((a - b).abs() <= 1e-5 * a.abs(), "{tag}: plan objectives");
-        }
-        assert!(
-            (without.0 - with.0).abs() <= 1e-5 * without.0.abs(),
-            "{tag}: closed-loop cost"
-        );
+        assert_same_closed_loop(&tag, &with, &without);
         assert!(with.3 <= without.3, "{tag}: iterations");
         saved += without.3 - with.3;
     }
