@@ -37,6 +37,7 @@ pub mod blocking;
 pub mod config;
 pub mod epanet;
 pub mod generate;
+pub mod helper_thread;
 pub mod linalg;
 pub mod metrics;
 pub mod model;

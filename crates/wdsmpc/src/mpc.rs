@@ -11,6 +11,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::blocking::{BlockingError, BlockingMap, Strategy};
+use crate::helper_thread::HelperThread;
 use crate::model::JunctionBalance;
 use crate::network::Network;
 use crate::ocp::{KktResiduals, ObjectiveParts, OcpData, OcpStructure};
@@ -134,6 +135,8 @@ pub struct Mpc {
     last_plan_v: Option<Vec<f64>>,
     /// Wall time of the last step's solve, to decide whether its starts are worth threads.
     last_solve_s: f64,
+    /// The thread that solves every second start beside this one, once a step uses it.
+    helper: Option<HelperThread>,
 }
 
 /// What both formulations share, by reference.
@@ -186,6 +189,7 @@ impl Mpc {
             settings: controller.solver.clone(),
             last_plan_v: None,
             last_solve_s: 0.0,
+            helper: None,
         })
     }
 
@@ -338,6 +342,10 @@ impl Mpc {
             .collect();
         let threads = self.settings.parallel_starts
             && 1e3 * self.last_solve_s >= self.settings.parallel_min_step_ms;
+        if threads && self.helper.is_none() {
+            self.helper = HelperThread::start();
+        }
+        let helper = self.helper.as_mut().filter(|_| threads);
         let (result, plan, b_scale, z) = match &mut self.form {
             Formulation::Condensed {
                 structure,
@@ -359,7 +367,7 @@ impl Mpc {
                         .find(|(j, _)| *j != i)
                         .map(|(_, (_, w))| w.clone());
                 }
-                let result = solve_starts(&starts, workspaces, threads, |(p, w0), ws| {
+                let result = solve_starts(&starts, workspaces, helper, |(p, w0), ws| {
                     let mut problem = CondensedSqp { s, inst: &inst, ws };
                     solver::solve_from(&mut problem, w0, *p, &self.settings)
                 });
@@ -381,8 +389,9 @@ impl Mpc {
                 let inst = s.instance(data.clone());
                 let starts = distinct(starts_z.iter().map(|(p, z)| (*p, inst.point_of(s, z))));
                 let settings = &self.settings;
-                let solve_all = |interior_point: bool, workspaces: &mut [_]| {
-                    solve_starts(&starts, workspaces, threads, |(p, x0), ws| {
+                let mut helper = helper;
+                let mut solve_all = |interior_point: bool, workspaces: &mut [_]| {
+                    solve_starts(&starts, workspaces, helper.as_deref_mut(), |(p, x0), ws| {
                         let mut problem = StagewiseSqp { s, inst: &inst, ws };
                         if interior_point {
                             solver::interior_point::solve_from(&mut problem, x0, *p, settings)
@@ -502,39 +511,41 @@ impl Plan {
     }
 }
 
-/// The SQP from every start with `run`, each on its own thread and workspace when `threads`
-/// (the starts are independent and a workspace carries no state from one solve to the next
-/// that changes a result, so the kept result is the one of one start after the other), and the
-/// best of them.
+/// The SQP from every start with `run`, each on its own workspace, every second one on the
+/// `helper` thread when there is one (the starts are independent and a workspace carries no
+/// state from one solve to the next that changes a result, so the kept result is the one of
+/// one start after the other), and the best of them.
 fn solve_starts<W: Send>(
-    starts: &[(StartPoint, Vec<f64>)],
+    starts: &[Start],
     workspaces: &mut [W],
-    threads: bool,
-    run: impl Fn(&(StartPoint, Vec<f64>), &mut W) -> SqpResult + Sync,
+    helper: Option<&mut HelperThread>,
+    run: impl Fn(&Start, &mut W) -> SqpResult + Sync,
 ) -> SqpResult {
     let clock = std::time::Instant::now();
     let run = &run;
-    let results: Vec<SqpResult> = if threads && starts.len() > 1 {
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = starts
-                .iter()
-                .zip(workspaces.iter_mut())
-                .map(|(start, ws)| scope.spawn(move || run(start, ws)))
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("an SQP start does not panic"))
-                .collect()
-        })
-    } else {
-        starts
-            .iter()
-            .zip(workspaces.iter_mut())
-            .map(|(start, ws)| run(start, ws))
-            .collect()
+    let pairs = starts.iter().zip(workspaces.iter_mut());
+    let results: Vec<SqpResult> = match helper {
+        Some(helper) if starts.len() > 1 => {
+            // The helper takes every second start, this thread the others.
+            let (here, beside): (Vec<_>, Vec<_>) = pairs.enumerate().partition(|(i, _)| i % 2 == 0);
+            let solve = |pairs: Vec<(usize, (&Start, &mut W))>| {
+                let solved = pairs
+                    .into_iter()
+                    .map(|(i, (start, ws))| (i, run(start, ws)));
+                solved.collect::<Vec<_>>()
+            };
+            let (mut all, here) = helper.run_beside(|| solve(beside), || solve(here));
+            all.extend(here);
+            all.sort_by_key(|(i, _)| *i);
+            all.into_iter().map(|(_, result)| result).collect()
+        }
+        _ => pairs.map(|(start, ws)| run(start, ws)).collect(),
     };
     solver::sqp::best_of(results, clock.elapsed().as_secs_f64())
 }
+
+/// A starting point and the first iterate from it.
+type Start = (StartPoint, Vec<f64>);
 
 /// The starting points without repeats (without a previous plan the warm start is the hold
 /// start: it is solved once).

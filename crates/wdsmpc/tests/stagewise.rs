@@ -207,13 +207,18 @@ fn extrapolation_cuts_the_sqp_iterations_on_a_generated_network() {
     );
 }
 
-/// The starts on threads of their own (at every step: `parallel_min_step_ms = 0`) give exactly
-/// the plan of one after the other, in both forms.
+/// The starts on the helper thread (at every step: `parallel_min_step_ms = 0`) give exactly the
+/// plan of one after the other, in every form (the condensed one with the active set).
 #[test]
 fn parallel_starts_give_the_same_closed_loop() {
     let mut problem = common::generated_problem(8, 1);
     problem.scenario.simulation_steps = 3;
-    for formulation in [QpFormulation::Stagewise, QpFormulation::Lifted] {
+    let forms = [
+        QpFormulation::Stagewise,
+        QpFormulation::Lifted,
+        QpFormulation::Condensed,
+    ];
+    for formulation in forms {
         let records = |parallel: bool| {
             let mut controller = problem.controller.clone();
             controller.solver.parallel_starts = parallel;

@@ -203,11 +203,13 @@ pub struct SqpSettings {
     /// Stage-wise form only: let the line search go beyond the full step when the objective
     /// is flatter along it than the QP model (see `solver::sqp`).
     pub extrapolation: bool,
-    /// Run the starts on threads of their own (the result is the same as one after the other;
-    /// the step's wall time is that of the slowest start) ...
+    /// Solve every second start on a helper thread beside the others (the result is the same
+    /// as one after the other; the step's wall time is about that of the slowest start) ...
     pub parallel_starts: bool,
-    /// ... once the last step's solve took at least this long [ms]: on steps of a few
-    /// milliseconds (the reference network's) threads cost more than they save.
+    /// ... once the last step's solve took at least this long [ms]. The helper is started once
+    /// and waits for the next step without sleeping at once (`crate::helper_thread`), so it
+    /// pays on the reference network's steps of a millisecond too; on a machine busy with other
+    /// work a threshold keeps short steps on one thread.
     pub parallel_min_step_ms: f64,
     /// How the stage-wise OCP is solved (the condensed one always by the SQP).
     pub method: NlpMethod,
@@ -310,7 +312,7 @@ impl Default for SqpSettings {
             kkt_tolerance: 1e-6,
             extrapolation: true,
             parallel_starts: true,
-            parallel_min_step_ms: 10.0,
+            parallel_min_step_ms: 0.0,
             method: NlpMethod::Auto,
             interior_point_max_iterations: 200,
             kkt_system: KktForm::Auto,
