@@ -4,8 +4,8 @@
 //! The matrices here are network-sized (junctions × actuators) or horizon-sized; they are built
 //! once per problem structure, so clarity wins over blocking for cache.
 
-/// A dense row-major matrix of `f64`.
-#[derive(Clone, Debug, PartialEq)]
+/// A dense row-major matrix of `f64` (`Default`: the empty `0 × 0` one).
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mat {
     rows: usize,
     cols: usize,
@@ -314,19 +314,41 @@ pub fn cholesky_inverse(a: &Mat) -> Option<Mat> {
 /// the envelope of `A` (in each row, from its first nonzero entry to the diagonal). The envelope
 /// holds all fill of `L`, so this is exact; a banded matrix costs `n · bandwidth²`, not `n³/3`.
 pub fn is_positive_definite(a: &Mat) -> bool {
+    is_positive_definite_with(a, &mut EnvelopeScratch::default())
+}
+
+/// The storage of [`is_positive_definite_with`], kept between calls.
+#[derive(Clone, Debug, Default)]
+pub struct EnvelopeScratch {
+    /// Per row: the column of its first nonzero (left of the diagonal), and where its entries
+    /// `first..=i` of `L` start in `values`.
+    first: Vec<usize>,
+    start: Vec<usize>,
+    values: Vec<f64>,
+}
+
+/// [`is_positive_definite`] in `scratch`, which keeps its storage for the next call.
+pub fn is_positive_definite_with(a: &Mat, scratch: &mut EnvelopeScratch) -> bool {
     let n = a.rows();
-    // first[i]: column of the first nonzero of row i (left of the diagonal).
-    let first: Vec<usize> = (0..n)
-        .map(|i| a.row(i)[..i].iter().position(|v| *v != 0.0).unwrap_or(i))
-        .collect();
-    // Row i of L, entries first[i]..=i, stored contiguously.
-    let mut rows: Vec<Vec<f64>> = Vec::with_capacity(n);
+    let EnvelopeScratch {
+        first,
+        start,
+        values,
+    } = scratch;
+    first.clear();
+    first.extend((0..n).map(|i| a.row(i)[..i].iter().position(|v| *v != 0.0).unwrap_or(i)));
+    start.clear();
+    values.clear();
+    // Row i of L, entries first[i]..=i, stored contiguously after the rows before it.
     for i in 0..n {
         let fi = first[i];
-        let mut li = a.row(i)[fi..=i].to_vec();
+        let si = values.len();
+        start.push(si);
+        values.extend_from_slice(&a.row(i)[fi..=i]);
+        let (done, li) = values.split_at_mut(si);
         for j in fi..i {
-            let fj = first[j];
-            let lj = &rows[j];
+            let (fj, sj) = (first[j], start[j]);
+            let lj = &done[sj..sj + (j - fj + 1)];
             let k0 = fi.max(fj);
             let s = li[j - fi] - dot_wide(&li[k0 - fi..j - fi], &lj[k0 - fj..j - fj]);
             li[j - fi] = s / lj[j - fj];
@@ -336,7 +358,6 @@ pub fn is_positive_definite(a: &Mat) -> bool {
             return false;
         }
         li[i - fi] = d.sqrt();
-        rows.push(li);
     }
     true
 }
@@ -374,6 +395,16 @@ pub fn cholesky(a: &Mat) -> Option<Mat> {
     let n = a.rows();
     let mut l = Mat::zeros(n, n);
     cholesky_into(&a.data, n, &mut l.data).then_some(l)
+}
+
+/// [`cholesky`] into `l`, resized to `a`'s shape when it is not (its upper triangle is left as
+/// it was); `false` when `A` is not positive definite, `l` then holding part of the factor.
+pub fn cholesky_to(a: &Mat, l: &mut Mat) -> bool {
+    let n = a.rows();
+    if (l.rows, l.cols) != (n, n) {
+        *l = Mat::zeros(n, n);
+    }
+    cholesky_into(&a.data, n, &mut l.data)
 }
 
 /// The Cholesky factor of the symmetric `n × n` matrix `a` into the lower triangle of `l` (both
@@ -466,7 +497,9 @@ mod tests {
 
     #[test]
     fn envelope_positive_definiteness_agrees_with_dense_cholesky() {
-        // Banded matrices around the definiteness threshold, and a dense one.
+        // Banded matrices around the definiteness threshold, and a dense one; one scratch
+        // kept across sizes and answers, as the convexification keeps it.
+        let mut scratch = EnvelopeScratch::default();
         for (n, band) in [(12, 2), (30, 5), (9, 8)] {
             for shift in [0.2, 0.8, 1.5, 2.5, 4.0, 8.0] {
                 let m = spd_banded(n, band, shift);
@@ -474,6 +507,11 @@ mod tests {
                     is_positive_definite(&m),
                     cholesky(&m).is_some(),
                     "n {n} band {band} shift {shift}"
+                );
+                assert_eq!(
+                    is_positive_definite_with(&m, &mut scratch),
+                    cholesky(&m).is_some(),
+                    "kept scratch, n {n} band {band} shift {shift}"
                 );
                 let flat: Vec<f64> = (0..n).flat_map(|i| m.row(i).to_vec()).collect();
                 assert_eq!(

@@ -51,15 +51,37 @@ impl OcpPump {
     }
 }
 
+/// What the convexification keeps from one call to the next: where its search for the fraction
+/// of negative curvature begins (the last answer, see [`largest_fraction_from`]; it changes
+/// only the tests taken, not the Hessian) and its storage.
+#[derive(Clone, Debug, Default)]
+pub struct Convexification {
+    pub fraction_guess: usize,
+    negative: Mat,
+    trial: Mat,
+    margin: Vec<f64>,
+    envelope: linalg::EnvelopeScratch,
+}
+
 /// Adds as much of the pumps' negative curvature `negative` to the positive definite `h` as
 /// keeps it positive definite (with a margin of `1e-9 (1 + |h_ii|)` on the diagonal): all of it,
-/// else ½, ¼, ⅛ of it, else none. The convexification rule of both OCP forms; `fraction_guess`
-/// as in [`largest_fraction_from`].
-pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat, fraction_guess: &mut usize) {
+/// else ½, ¼, ⅛ of it, else none. The convexification rule of both OCP forms; `with` holds the
+/// search's first guess and the trials' storage.
+pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat, with: &mut Convexification) {
     let n = h.rows();
-    let margin: Vec<f64> = (0..n).map(|i| 1e-9 * (1.0 + h[(i, i)].abs())).collect();
+    let Convexification {
+        fraction_guess,
+        trial,
+        margin,
+        envelope,
+        ..
+    } = with;
+    margin.clear();
+    margin.extend((0..n).map(|i| 1e-9 * (1.0 + h[(i, i)].abs())));
     // `h + θ negative` less the margin, into one buffer for every trial.
-    let mut trial = Mat::zeros(n, n);
+    if (trial.rows(), trial.cols()) != (n, n) {
+        *trial = Mat::zeros(n, n);
+    }
     let fill = |trial: &mut Mat, theta: f64| {
         let sums = h.as_slice().iter().zip(negative.as_slice());
         for (t, (h, neg)) in trial.as_mut_slice().iter_mut().zip(sums) {
@@ -70,16 +92,16 @@ pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat, fraction_guess
         }
     };
     let Some(theta) = largest_fraction_from(fraction_guess, |theta| {
-        fill(&mut trial, theta);
-        linalg::is_positive_definite(&trial)
+        fill(trial, theta);
+        linalg::is_positive_definite_with(trial, envelope)
     }) else {
         return;
     };
-    fill(&mut trial, theta);
+    fill(trial, theta);
     for (i, m) in margin.iter().enumerate() {
         trial[(i, i)] += m;
     }
-    *h = trial;
+    std::mem::swap(h, trial);
 }
 
 /// The largest of `θ = 1, ½, ¼, ⅛` that `accepts`, if any: how much of a negative curvature a
@@ -815,8 +837,8 @@ impl OcpInstance {
     /// block. Returns the diagonal of the slack block; the dense `z` block goes to `h_dense`.
     /// With `with_levels == false` the level term `2 w_s GhᵀGh` is left out (the lifted QP
     /// carries it on its level variables) and the rest is made positive definite on its own.
-    /// `fraction_guess` is where the search for the fraction begins ([`largest_fraction_from`];
-    /// any value gives the same Hessian).
+    /// `convexification` carries where the search for the fraction begins
+    /// ([`largest_fraction_from`]; any value gives the same Hessian) and the storage it uses.
     pub fn convexified_hessian(
         &self,
         s: &OcpStructure,
@@ -824,7 +846,7 @@ impl OcpInstance {
         regularization: f64,
         with_levels: bool,
         h_dense: &mut Mat,
-        fraction_guess: &mut usize,
+        convexification: &mut Convexification,
     ) -> Vec<f64> {
         let z = &w[..s.n_z];
         h_dense.clone_from(if with_levels {
@@ -832,7 +854,12 @@ impl OcpInstance {
         } else {
             &s.h_quad_inputs
         });
-        let mut negative = Mat::zeros(s.n_z, s.n_z);
+        let mut negative = std::mem::take(&mut convexification.negative);
+        if (negative.rows(), negative.cols()) == (s.n_z, s.n_z) {
+            negative.as_mut_slice().fill(0.0);
+        } else {
+            negative = Mat::zeros(s.n_z, s.n_z);
+        }
         let mut any_negative = false;
         for j in 0..s.horizon {
             for p in &s.pumps {
@@ -860,8 +887,9 @@ impl OcpInstance {
             h_dense[(i, i)] += regularization;
         }
         if any_negative {
-            add_negative_curvature(h_dense, &negative, fraction_guess);
+            add_negative_curvature(h_dense, &negative, convexification);
         }
+        convexification.negative = negative;
         vec![2.0 * s.slack.quadratic; s.n_w - s.n_z]
     }
 

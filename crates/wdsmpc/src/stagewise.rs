@@ -37,7 +37,9 @@ use crate::linalg::{self, Mat};
 use crate::model::{JunctionBalance, TankDynamics};
 use crate::mpc::{SlackPenalty, Weights};
 use crate::network::Network;
-use crate::ocp::{add_negative_curvature, largest_fraction, ObjectiveParts, OcpData, OcpPump};
+use crate::ocp::{
+    add_negative_curvature, largest_fraction, Convexification, ObjectiveParts, OcpData, OcpPump,
+};
 use crate::solver::interior_point::{BarrierProblem, NewtonSystem, BARRIER_REFINEMENT};
 use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome};
 use crate::solver::settings::{KktForm, QpSettings, SqpSettings};
@@ -433,6 +435,7 @@ impl StagewiseStructure {
             p_values: vec![0.0; self.p_rowval.len()],
             block: Mat::zeros(self.n_blocks, self.n_blocks),
             scratch: (Vec::new(), Vec::new()),
+            convexification: Convexification::default(),
             exact_curvature: false,
         }
     }
@@ -455,8 +458,9 @@ pub struct StagewiseWorkspace {
     p_values: Vec<f64>,
     /// One `M_a` at a time.
     block: Mat,
-    /// Scratch space of the curvature rule.
+    /// Scratch space of the curvature rule: the interior point's, and the SQP's.
     scratch: (Vec<f64>, Vec<f64>),
+    convexification: Convexification,
     /// Whether the interior point's next Hessian keeps all of the pumps' curvature.
     exact_curvature: bool,
 }
@@ -658,7 +662,9 @@ impl StagewiseInstance {
                 let (trial, work) = (&mut ws.scratch.0, &mut ws.scratch.1);
                 keep_half_of_the_curvature(&mut ws.block, &negative, trial, work);
             } else if any_negative {
-                add_negative_curvature(&mut ws.block, &negative, &mut 0);
+                // The search starts from θ = 1 here, its common answer on Barcelona.
+                ws.convexification.fraction_guess = 0;
+                add_negative_curvature(&mut ws.block, &negative, &mut ws.convexification);
             }
             write(&mut ws.p_values, &ws.block, p.input, &s.pump_pattern);
         }

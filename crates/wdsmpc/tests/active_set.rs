@@ -118,7 +118,7 @@ fn an_infeasible_qp_is_handed_to_the_interior_point_method() {
 /// The SQP subproblem at `w` in the step form: `(H, h_diag, q, b − A w)`.
 fn step_qp(s: &OcpStructure, inst: &OcpInstance, w: &[f64]) -> (Mat, Vec<f64>, Vec<f64>, Vec<f64>) {
     let mut h = Mat::zeros(s.n_z, s.n_z);
-    let h_diag = inst.convexified_hessian(s, w, 1e-8, true, &mut h, &mut 0);
+    let h_diag = inst.convexified_hessian(s, w, 1e-8, true, &mut h, &mut Default::default());
     let q = inst.gradient(s, w);
     let aw = s.constraints.mul(w);
     let b = inst.b.iter().zip(&aw).map(|(b, a)| b - a).collect();

@@ -36,7 +36,7 @@ struct Comparison {
 
 fn compare(s: &OcpStructure, inst: &OcpInstance, w: &[f64], q_scale: f64) -> Comparison {
     let mut h = Mat::zeros(s.n_z, s.n_z);
-    let h_diag = inst.convexified_hessian(s, w, 1e-8, true, &mut h, &mut 0);
+    let h_diag = inst.convexified_hessian(s, w, 1e-8, true, &mut h, &mut Default::default());
     let q: Vec<f64> = inst.gradient(s, w).iter().map(|g| q_scale * g).collect();
     let settings = QpSettings {
         tolerance: 1e-10,

@@ -48,7 +48,8 @@ struct Agreement {
 /// the lifted one plus the level term `2 w_s GhᵀGh` written out densely.
 fn both_qps(s: &OcpStructure, inst: &OcpInstance, w: &[f64]) -> Agreement {
     let mut h_inputs = Mat::zeros(s.n_z, s.n_z);
-    let h_diag = inst.convexified_hessian(s, w, 1e-8, false, &mut h_inputs, &mut 0);
+    let h_diag =
+        inst.convexified_hessian(s, w, 1e-8, false, &mut h_inputs, &mut Default::default());
     let mut h_full = h_inputs.clone();
     let gram = s.gh.gram();
     for i in 0..s.n_z {

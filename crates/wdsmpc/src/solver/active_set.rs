@@ -33,6 +33,8 @@
 //! could rest strictly inside both rows, a state the method does not have), or the method meets
 //! a degenerate working set or its iteration limit.
 
+use std::cell::RefCell;
+
 use super::dense_ipm::{slack_rows, DenseIpm, SlackRows};
 use super::qp::{Constraints, QpOutcome, QpSolver, QpStatus};
 use super::settings::QpSettings;
@@ -158,6 +160,17 @@ pub struct ActiveSetQp {
     /// with those of them active at its current point. Rows tight there but not in it (weakly
     /// active, or dependent on it) would only have to leave again.
     previous: Option<Vec<bool>>,
+    /// The method's matrices, kept from one QP to the next (taken by a run, given back when it
+    /// ends).
+    buffers: RefCell<Buffers>,
+}
+
+/// The `n_z × n_z` matrices of one run: `K`, its Cholesky factor and that of `S`.
+#[derive(Default)]
+struct Buffers {
+    k: Mat,
+    l: Mat,
+    ls: Mat,
 }
 
 impl ActiveSetQp {
@@ -201,6 +214,7 @@ impl ActiveSetQp {
             stats: ActiveSetStats::default(),
             elastic_limit: ELASTIC_LIMIT,
             previous: None,
+            buffers: RefCell::default(),
         })
     }
 
@@ -342,6 +356,8 @@ struct Method<'a> {
     l: Mat,
     y_l: Vec<f64>,
     ls: Mat,
+    /// Where `K` is built before it is factored.
+    k: Mat,
     dz: Vec<f64>,
     /// `a_gᵀ dz` per group.
     t: Vec<f64>,
@@ -424,6 +440,13 @@ impl<'a> Method<'a> {
                 }
             })
             .collect();
+        let Buffers { k, l, mut ls } = qp.buffers.take();
+        // `S`'s factor grows row by row from zero.
+        if (ls.rows(), ls.cols()) == (n_z, n_z) {
+            ls.as_mut_slice().fill(0.0);
+        } else {
+            ls = Mat::zeros(n_z, n_z);
+        }
         let mut method = Method {
             qp,
             h_dense,
@@ -436,9 +459,10 @@ impl<'a> Method<'a> {
             working: Vec::new(),
             v: Vec::new(),
             e: Vec::new(),
-            l: Mat::zeros(n_z, n_z),
+            l,
             y_l: vec![0.0; n_z],
-            ls: Mat::zeros(n_z, n_z),
+            ls,
+            k,
             dz,
             t: t.clone(),
             lambda: Vec::new(),
@@ -507,7 +531,8 @@ impl<'a> Method<'a> {
     /// working set's factors on them.
     fn factor(&mut self) -> Result<(), Handover> {
         let qp = self.qp;
-        let mut k = self.h_dense.clone();
+        let k = &mut self.k;
+        k.clone_from(self.h_dense);
         for (s, state) in self.soft.iter().zip(&self.state) {
             if *state != SlackState::On || s.h == 0.0 {
                 continue;
@@ -520,7 +545,9 @@ impl<'a> Method<'a> {
                 }
             }
         }
-        self.l = linalg::cholesky(&k).ok_or(Handover::NotPositiveDefinite)?;
+        if !linalg::cholesky_to(k, &mut self.l) {
+            return Err(Handover::NotPositiveDefinite);
+        }
         self.linear_term();
         let rows = std::mem::take(&mut self.working);
         self.v.clear();
@@ -872,6 +899,18 @@ impl<'a> Method<'a> {
             iterations,
             rescued: false,
         })
+    }
+}
+
+impl Drop for Method<'_> {
+    /// Gives the matrices back to the solver for its next QP.
+    fn drop(&mut self) {
+        let buffers = Buffers {
+            k: std::mem::take(&mut self.k),
+            l: std::mem::take(&mut self.l),
+            ls: std::mem::take(&mut self.ls),
+        };
+        self.qp.buffers.replace(buffers);
     }
 }
 

@@ -104,7 +104,7 @@ impl SqpProblem for CondensedSqp<'_> {
             settings.hessian_regularization,
             !self.ws.lifted,
             &mut self.ws.h_dense,
-            &mut self.ws.fraction_guess,
+            &mut self.ws.convexification,
         );
         let (q, b) = qp_data(s, inst, w, g, &h_diag, self.ws);
         let hint = self.ws.feasible_hint.take().filter(|_| self.ws.step_form);

@@ -5,7 +5,7 @@ use super::dense_ipm::DenseIpm;
 use super::qp::{ClarabelQp, QpSolver};
 use super::settings::{QpBackend, QpFormulation, SqpSettings};
 use crate::linalg::Mat;
-use crate::ocp::OcpStructure;
+use crate::ocp::{Convexification, OcpStructure};
 
 pub struct SqpWorkspace {
     pub qp: Box<dyn QpSolver + Send>,
@@ -21,9 +21,8 @@ pub struct SqpWorkspace {
     /// starting point is far from feasible (see [`super::qp::QpSolver::solve_near`]): another
     /// start's point. Taken by that QP.
     pub feasible_hint: Option<Vec<f64>>,
-    /// Where the convexification's search for the fraction of negative curvature it keeps
-    /// begins: the last answer (it does not change the Hessian, only the tests it takes).
-    pub fraction_guess: usize,
+    /// The convexification's first guess and storage, kept from one QP to the next.
+    pub convexification: Convexification,
 }
 
 impl SqpWorkspace {
@@ -70,7 +69,7 @@ impl SqpWorkspace {
             lifted,
             step_form,
             feasible_hint: None,
-            fraction_guess: 0,
+            convexification: Convexification::default(),
         }
     }
 }
