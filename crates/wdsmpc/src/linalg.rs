@@ -337,6 +337,12 @@ pub fn is_positive_definite_with(a: &Mat, scratch: &mut EnvelopeScratch) -> bool
     } = scratch;
     first.clear();
     first.extend((0..n).map(|i| a.row(i)[..i].iter().position(|v| *v != 0.0).unwrap_or(i)));
+    // Where the envelope is most of the triangle, the dense factorisation is the faster.
+    let envelope: usize = first.iter().enumerate().map(|(i, f)| i + 1 - f).sum();
+    if 4 * envelope >= 3 * (n * (n + 1) / 2) {
+        values.resize(n * n, 0.0);
+        return cholesky_into(&a.data, n, &mut values[..n * n]);
+    }
     start.clear();
     values.clear();
     // Row i of L, entries first[i]..=i, stored contiguously after the rows before it.
@@ -410,29 +416,64 @@ pub fn cholesky_to(a: &Mat, l: &mut Mat) -> bool {
 /// The Cholesky factor of the symmetric `n × n` matrix `a` into the lower triangle of `l` (both
 /// row-major; `l`'s upper triangle is neither read nor written); `false` at the first pivot
 /// that is not positive.
+///
+/// Row by row, `L_ij = (a_ij − L_i,<j · L_j,<j) / L_jj`. Four entries `j..j+4` of a row are
+/// computed together: their dot products share the prefix `L_i,<j`, read once for all four
+/// ([`dot4`]), and the three terms left of each (within the four) are subtracted after.
 fn cholesky_into(a: &[f64], n: usize, l: &mut [f64]) -> bool {
-    // Row by row: L_ij = (a_ij − L_i,<j · L_j,<j) / L_jj, each a dot product of two rows.
     for i in 0..n {
-        for j in 0..=i {
-            let (done, rest) = l.split_at_mut(i * n);
-            let li = &mut rest[..n];
-            let lj = if j == i {
-                &li[..j]
-            } else {
-                &done[j * n..j * n + j]
-            };
-            let s = a[i * n + j] - dot_wide(&li[..j], lj);
-            if j == i {
-                if s <= 0.0 || !s.is_finite() {
-                    return false;
-                }
-                li[i] = s.sqrt();
-            } else {
-                li[j] = s / done[j * n + j];
-            }
+        let (done, rest) = l.split_at_mut(i * n);
+        let li = &mut rest[..n];
+        let ai = &a[i * n..i * n + n];
+        let mut j = 0;
+        while j + 4 <= i {
+            let row = |t: usize| &done[(j + t) * n..(j + t) * n + j + 4];
+            let (r0, r1, r2, r3) = (row(0), row(1), row(2), row(3));
+            let s = dot4(&li[..j], [&r0[..j], &r1[..j], &r2[..j], &r3[..j]]);
+            let x0 = (ai[j] - s[0]) / r0[j];
+            let x1 = (ai[j + 1] - s[1] - x0 * r1[j]) / r1[j + 1];
+            let x2 = (ai[j + 2] - s[2] - x0 * r2[j] - x1 * r2[j + 1]) / r2[j + 2];
+            let x3 = (ai[j + 3] - s[3] - x0 * r3[j] - x1 * r3[j + 1] - x2 * r3[j + 2]) / r3[j + 3];
+            li[j..j + 4].copy_from_slice(&[x0, x1, x2, x3]);
+            j += 4;
         }
+        for j in j..i {
+            let lj = &done[j * n..j * n + j + 1];
+            li[j] = (ai[j] - dot_wide(&li[..j], &lj[..j])) / lj[j];
+        }
+        let d = ai[i] - dot_wide(&li[..i], &li[..i]);
+        if d <= 0.0 || !d.is_finite() {
+            return false;
+        }
+        li[i] = d.sqrt();
     }
     true
+}
+
+/// The four dot products `xᵀ r_t` (over `x`'s length), each in two interleaved partial sums.
+fn dot4(x: &[f64], r: [&[f64]; 4]) -> [f64; 4] {
+    let m = x.len() - x.len() % 2;
+    fn pairs(v: &[f64], m: usize) -> impl Iterator<Item = [f64; 2]> + '_ {
+        v[..m].chunks_exact(2).map(|c| [c[0], c[1]])
+    }
+    let mut acc = [[0.0f64; 2]; 4];
+    let rows = pairs(r[0], m)
+        .zip(pairs(r[1], m))
+        .zip(pairs(r[2], m).zip(pairs(r[3], m)));
+    for (xk, ((r0, r1), (r2, r3))) in pairs(x, m).zip(rows) {
+        for (acc, rt) in acc.iter_mut().zip([r0, r1, r2, r3]) {
+            acc[0] += xk[0] * rt[0];
+            acc[1] += xk[1] * rt[1];
+        }
+    }
+    let mut out = [0.0; 4];
+    for t in 0..4 {
+        out[t] = acc[t][0] + acc[t][1];
+        if m < x.len() {
+            out[t] += x[m] * r[t][m];
+        }
+    }
+    out
 }
 
 /// Solves `L Lᵀ x = b` given the Cholesky factor `L`.
@@ -493,6 +534,47 @@ mod tests {
             m[(i, i)] = shift + (i as f64 * 0.3).cos();
         }
         m
+    }
+
+    /// `B Bᵀ + n I` for a fixed full `B`: dense and well conditioned.
+    fn spd_dense(n: usize) -> Mat {
+        let b = |i: usize, k: usize| ((i * 13 + k * 5) as f64 * 0.17).sin();
+        let mut m = Mat::identity(n);
+        for i in 0..n {
+            m[(i, i)] = n as f64;
+            for j in 0..n {
+                m[(i, j)] += (0..n).map(|k| b(i, k) * b(j, k)).sum::<f64>();
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn blocked_cholesky_reproduces_its_matrix_and_refuses_an_indefinite_one() {
+        // Sizes around the block of four, and the dense size of the reference network's QP.
+        for n in [1, 2, 3, 4, 5, 7, 8, 9, 13, 33, 96] {
+            let a = spd_dense(n);
+            let l = cholesky(&a).expect("positive definite");
+            let scale = a.as_slice().iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            for i in 0..n {
+                for j in 0..=i {
+                    let llt: f64 = (0..=j).map(|k| l[(i, k)] * l[(j, k)]).sum();
+                    assert!(
+                        (llt - a[(i, j)]).abs() <= 1e-13 * scale,
+                        "n {n} ({i}, {j}): L Lᵀ {llt} against {}",
+                        a[(i, j)]
+                    );
+                }
+            }
+            // A negative pivot anywhere, in a block of four or after the last one.
+            for bad in [0, n / 2, n - 1] {
+                let mut indefinite = a.clone();
+                indefinite[(bad, bad)] = -1.0;
+                assert!(cholesky(&indefinite).is_none(), "n {n}, pivot {bad}");
+                assert!(!is_positive_definite(&indefinite), "n {n}, pivot {bad}");
+            }
+            assert!(is_positive_definite(&a), "n {n}");
+        }
     }
 
     #[test]
