@@ -36,13 +36,16 @@ pub fn replay(
     step: usize,
 ) -> Result<PlanAt, ReportError> {
     let sc = &problem.scenario;
-    let c = &problem.controller;
+    // The replays already run side by side on the cores; each keeps its starts on its own
+    // thread (the plans are the same either way).
+    let mut c = problem.controller.clone();
+    c.solver.parallel_starts = false;
     let err = |source| ReportError::Replay { step, source };
     if run.records.is_empty() {
         return Err(ReportError::NoRuns);
     }
     let step = step.min(run.records.len() - 1);
-    let mut mpc = Mpc::new(&problem.network, sc.sample_time_h, c, run.strategy).map_err(err)?;
+    let mut mpc = Mpc::new(&problem.network, sc.sample_time_h, &c, run.strategy).map_err(err)?;
     let mut last = None;
     for k in 0..=step {
         let record = &run.records[k];

@@ -4,9 +4,11 @@
 //! slowest start. On the reference network a start takes 0.1 to 1 ms, and on this project's
 //! virtual machines a thread costs 100 to 300 µs to spawn and a sleeping thread 75 to 170 µs to
 //! wake (a futex round trip): more than the starts save. So the helper is started once, per
-//! controller, and does not sleep at once: after a job it polls for the next one for
-//! [`POLL_FOR`], yielding its core between polls, before it parks; the caller waits for the
-//! result the same way. A job posted while the helper polls starts within microseconds.
+//! controller, and does not sleep at once: after a job it busy-waits for the next one for
+//! [`POLL_FOR`] (calling `yield_now` between looks, so another runnable thread on its core
+//! goes first), before it parks; the caller waits for the result the same way. A job posted
+//! while the helper polls starts within microseconds. The price is up to a millisecond of one
+//! core after every step, on each side.
 //!
 //! [`HelperThread::run_beside`] borrows like [`std::thread::scope`]: the job may hold
 //! references to the caller's data, because `run_beside` does not return (nor unwind) before
@@ -30,13 +32,13 @@ type Job = Box<dyn FnOnce() + Send + 'static>;
 /// What the caller and the helper share.
 struct Shared {
     job: Mutex<Option<Job>>,
-    /// A job waits in `job`.
+    /// A job was posted and the helper has not picked it up yet.
     posted: AtomicBool,
     /// The last job posted has ended and been dropped.
     finished: AtomicBool,
     helper_asleep: AtomicBool,
     caller_asleep: AtomicBool,
-    /// The thread waiting for the current job, to wake when it sleeps.
+    /// The caller of the current job, to unpark if it parked waiting for `finished`.
     caller: Mutex<Option<Thread>>,
     stop: AtomicBool,
 }
@@ -62,7 +64,7 @@ impl HelperThread {
         });
         let for_helper = Arc::clone(&shared);
         let handle = thread::Builder::new()
-            .name("wdsmpc-start".into())
+            .name("wdsmpc-helper".into())
             .spawn(move || serve(&for_helper))
             .ok()?;
         Some(HelperThread {
@@ -97,17 +99,18 @@ impl HelperThread {
         *lock(&shared.job) = Some(erased);
         shared.finished.store(false, SeqCst);
         shared.posted.store(true, SeqCst);
+        // From here on the job may run: this frame waits for it, also when unwinding.
+        let waiting = WaitOnDrop(shared);
         if shared.helper_asleep.load(SeqCst) {
             if let Some(handle) = &self.handle {
                 handle.thread().unpark();
             }
         }
-        let waiting = WaitOnDrop(shared);
         let here_result = here();
         drop(waiting);
         let job_result = lock(&slot)
             .take()
-            .expect("the helper ran the job before it set `finished`");
+            .expect("the helper set `finished` without a result");
         match job_result {
             Ok(a) => (a, here_result),
             Err(payload) => resume(payload),

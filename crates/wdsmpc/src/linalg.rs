@@ -325,23 +325,47 @@ pub struct EnvelopeScratch {
     first: Vec<usize>,
     start: Vec<usize>,
     values: Vec<f64>,
+    /// The dense factor, where the envelope was most of the triangle ([`Self::dense_factor`]).
+    dense: Mat,
+    dense_done: bool,
+}
+
+impl EnvelopeScratch {
+    /// The Cholesky factor (lower triangle) the last test computed, when it passed and took
+    /// the dense factorisation: the factor [`cholesky`] gives for the same matrix, to the bit.
+    pub fn dense_factor(&mut self) -> Option<&mut Mat> {
+        self.dense_done.then_some(&mut self.dense)
+    }
 }
 
 /// [`is_positive_definite`] in `scratch`, which keeps its storage for the next call.
 pub fn is_positive_definite_with(a: &Mat, scratch: &mut EnvelopeScratch) -> bool {
+    has_pivots_above(a, &[], scratch)
+}
+
+/// Whether `A`'s Cholesky factorisation has every pivot `d_i` (before its square root) above
+/// `floor[i]` (above 0 where `floor` is shorter): positive definite with that margin.
+pub fn has_pivots_above(a: &Mat, floor: &[f64], scratch: &mut EnvelopeScratch) -> bool {
     let n = a.rows();
+    let floor = |i: usize| floor.get(i).copied().unwrap_or(0.0);
     let EnvelopeScratch {
         first,
         start,
         values,
+        dense,
+        dense_done,
     } = scratch;
+    *dense_done = false;
     first.clear();
     first.extend((0..n).map(|i| a.row(i)[..i].iter().position(|v| *v != 0.0).unwrap_or(i)));
     // Where the envelope is most of the triangle, the dense factorisation is the faster.
     let envelope: usize = first.iter().enumerate().map(|(i, f)| i + 1 - f).sum();
     if 4 * envelope >= 3 * (n * (n + 1) / 2) {
-        values.resize(n * n, 0.0);
-        return cholesky_into(&a.data, n, &mut values[..n * n]);
+        if (dense.rows, dense.cols) != (n, n) {
+            *dense = Mat::zeros(n, n);
+        }
+        *dense_done = factor_rows(&a.data, n, &mut dense.data, floor);
+        return *dense_done;
     }
     start.clear();
     values.clear();
@@ -360,7 +384,7 @@ pub fn is_positive_definite_with(a: &Mat, scratch: &mut EnvelopeScratch) -> bool
             li[j - fi] = s / lj[j - fj];
         }
         let d = li[i - fi] - li[..i - fi].iter().map(|v| v * v).sum::<f64>();
-        if d <= 0.0 || !d.is_finite() {
+        if d <= floor(i) || !d.is_finite() {
             return false;
         }
         li[i - fi] = d.sqrt();
@@ -421,6 +445,11 @@ pub fn cholesky_to(a: &Mat, l: &mut Mat) -> bool {
 /// computed together: their dot products share the prefix `L_i,<j`, read once for all four
 /// ([`dot4`]), and the three terms left of each (within the four) are subtracted after.
 fn cholesky_into(a: &[f64], n: usize, l: &mut [f64]) -> bool {
+    factor_rows(a, n, l, |_| 0.0)
+}
+
+/// [`cholesky_into`], failing at the first pivot `d_i` not above `floor(i)`.
+fn factor_rows(a: &[f64], n: usize, l: &mut [f64], floor: impl Fn(usize) -> f64) -> bool {
     for i in 0..n {
         let (done, rest) = l.split_at_mut(i * n);
         let li = &mut rest[..n];
@@ -442,7 +471,7 @@ fn cholesky_into(a: &[f64], n: usize, l: &mut [f64]) -> bool {
             li[j] = (ai[j] - dot_wide(&li[..j], &lj[..j])) / lj[j];
         }
         let d = ai[i] - dot_wide(&li[..i], &li[..i]);
-        if d <= 0.0 || !d.is_finite() {
+        if d <= floor(i) || !d.is_finite() {
             return false;
         }
         li[i] = d.sqrt();

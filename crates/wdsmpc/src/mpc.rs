@@ -135,9 +135,17 @@ pub struct Mpc {
     last_plan_v: Option<Vec<f64>>,
     /// Wall time of the last step's solve, to decide whether its starts are worth threads.
     last_solve_s: f64,
-    /// The thread that solves every second start beside this one, once a step uses it.
+    /// The thread that solves every second start beside this one, once a step uses it, and
+    /// whether the system refused it (the starts then run one after the other).
     helper: Option<HelperThread>,
+    helper_refused: bool,
 }
+
+// A controller may move to another thread (its helper thread included).
+const _: () = {
+    const fn is_send<T: Send>() {}
+    is_send::<Mpc>();
+};
 
 /// What both formulations share, by reference.
 struct Common<'a> {
@@ -190,6 +198,7 @@ impl Mpc {
             last_plan_v: None,
             last_solve_s: 0.0,
             helper: None,
+            helper_refused: false,
         })
     }
 
@@ -342,8 +351,9 @@ impl Mpc {
             .collect();
         let threads = self.settings.parallel_starts
             && 1e3 * self.last_solve_s >= self.settings.parallel_min_step_ms;
-        if threads && self.helper.is_none() {
+        if threads && self.helper.is_none() && !self.helper_refused {
             self.helper = HelperThread::start();
+            self.helper_refused = self.helper.is_none();
         }
         let helper = self.helper.as_mut().filter(|_| threads);
         let (result, plan, b_scale, z) = match &mut self.form {

@@ -53,7 +53,8 @@ impl OcpPump {
 
 /// What the convexification keeps from one call to the next: where its search for the fraction
 /// of negative curvature begins (the last answer, see [`largest_fraction_from`]; it changes
-/// only the tests taken, not the Hessian) and its storage.
+/// only the tests taken, not the Hessian), its storage, and the Cholesky factor of the Hessian
+/// it left, where its test computed one ([`Self::factor`]).
 #[derive(Clone, Debug, Default)]
 pub struct Convexification {
     pub fraction_guess: usize,
@@ -61,12 +62,25 @@ pub struct Convexification {
     trial: Mat,
     margin: Vec<f64>,
     envelope: linalg::EnvelopeScratch,
+    factor: Mat,
+    /// The fraction whose trial `factor` belongs to, when the last call accepted that trial.
+    factor_of: Option<f64>,
+}
+
+impl Convexification {
+    /// The Cholesky factor (lower triangle) of the Hessian the last convexification left, when
+    /// its test of the accepted fraction computed it densely: what the active set would
+    /// compute from that Hessian, to the bit.
+    pub fn factor(&self) -> Option<&Mat> {
+        self.factor_of.is_some().then_some(&self.factor)
+    }
 }
 
 /// Adds as much of the pumps' negative curvature `negative` to the positive definite `h` as
-/// keeps it positive definite (with a margin of `1e-9 (1 + |h_ii|)` on the diagonal): all of it,
-/// else ½, ¼, ⅛ of it, else none. The convexification rule of both OCP forms; `with` holds the
-/// search's first guess and the trials' storage.
+/// keeps it positive definite with a margin (every pivot of its Cholesky factorisation above
+/// `1e-9 (1 + |h_ii|)`): all of it, else ½, ¼, ⅛ of it, else none. The convexification rule
+/// of both OCP forms; `with` holds the search's first guess, the trials' storage and, after it,
+/// the factor of the new `h` where the test took the dense factorisation.
 pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat, with: &mut Convexification) {
     let n = h.rows();
     let Convexification {
@@ -74,11 +88,14 @@ pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat, with: &mut Con
         trial,
         margin,
         envelope,
+        factor,
+        factor_of,
         ..
     } = with;
+    *factor_of = None;
     margin.clear();
     margin.extend((0..n).map(|i| 1e-9 * (1.0 + h[(i, i)].abs())));
-    // `h + θ negative` less the margin, into one buffer for every trial.
+    // `h + θ negative`, into one buffer for every trial.
     if (trial.rows(), trial.cols()) != (n, n) {
         *trial = Mat::zeros(n, n);
     }
@@ -87,20 +104,23 @@ pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat, with: &mut Con
         for (t, (h, neg)) in trial.as_mut_slice().iter_mut().zip(sums) {
             *t = h + theta * neg;
         }
-        for (i, m) in margin.iter().enumerate() {
-            trial[(i, i)] -= m;
-        }
     };
+    // The factor of the largest accepted trial so far (the search may test a larger one
+    // after it, which fails).
+    let mut factored: Option<f64> = None;
     let Some(theta) = largest_fraction_from(fraction_guess, |theta| {
         fill(trial, theta);
-        linalg::is_positive_definite_with(trial, envelope)
+        let accepted = linalg::has_pivots_above(trial, margin, envelope);
+        if let Some(dense) = envelope.dense_factor().filter(|_| accepted) {
+            std::mem::swap(factor, dense);
+            factored = Some(theta);
+        }
+        accepted
     }) else {
         return;
     };
     fill(trial, theta);
-    for (i, m) in margin.iter().enumerate() {
-        trial[(i, i)] += m;
-    }
+    *factor_of = factored.filter(|&f| f == theta);
     std::mem::swap(h, trial);
 }
 
@@ -854,6 +874,7 @@ impl OcpInstance {
         } else {
             &s.h_quad_inputs
         });
+        convexification.factor_of = None;
         let mut negative = std::mem::take(&mut convexification.negative);
         if (negative.rows(), negative.cols()) == (s.n_z, s.n_z) {
             negative.as_mut_slice().fill(0.0);

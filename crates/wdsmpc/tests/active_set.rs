@@ -6,7 +6,7 @@ mod common;
 
 use proptest::prelude::*;
 use wdsmpc::linalg::Mat;
-use wdsmpc::ocp::{GroupMember, OcpInstance, OcpStructure, RowGroup, RowGroups};
+use wdsmpc::ocp::{Convexification, GroupMember, OcpInstance, OcpStructure, RowGroup, RowGroups};
 use wdsmpc::solver::active_set::ActiveSetQp;
 use wdsmpc::solver::dense_ipm::DenseIpm;
 use wdsmpc::solver::qp::{ClarabelQp, Constraints, QpOutcome, QpSolver, QpStatus};
@@ -80,6 +80,29 @@ fn the_hand_solved_qp_from_a_point_violating_a_hard_row() {
     assert!(elastic);
     assert_close("x", &out.x, &[-0.5, 2.0 / 3.0, 1.0 / 6.0]);
     assert_close("y", &out.y, &[1.0 / 6.0, 4.0 / 3.0, 0.0]);
+}
+
+#[test]
+fn a_given_factor_of_the_hessian_serves_the_next_solve_only() {
+    // The hand QP with a smaller linear term: its minimiser z = (0.2, 0.2) leaves every row
+    // inactive, so the solution is −K⁻¹ q with the first K factored.
+    let (mut solver, h, h_diag, _, b) = hand_qp(0.0);
+    let q = vec![-0.2, -0.2, 1.0];
+    let own = solver.solve(&h, &h_diag, &q, &b);
+    assert_close("own factor", &own.x, &[0.2, 0.2, 0.0]);
+    // The factor of H itself: the same solution, to the bit.
+    solver.hessian_factor(&wdsmpc::linalg::cholesky(&h).unwrap());
+    let given = solver.solve(&h, &h_diag, &q, &b);
+    assert_eq!(given.x, own.x);
+    assert_eq!(given.y, own.y);
+    // A factor of 4 H is taken as given (the caller vouches for it), and for one solve only.
+    solver.hessian_factor(&Mat::from_rows(&[vec![2.0, 0.0], vec![0.0, 2.0]]));
+    assert_close(
+        "factor of 4 H",
+        &solver.solve(&h, &h_diag, &q, &b).x,
+        &[0.05, 0.05, 0.0],
+    );
+    assert_eq!(solver.solve(&h, &h_diag, &q, &b).x, own.x);
 }
 
 #[test]
@@ -226,6 +249,17 @@ proptest! {
         let solver = new_solver().with_elastic_limit(usize::MAX);
         let hold = common::hold_start(s, &inst, &data);
         let first = step_qp(s, &inst, &hold);
+        // The factor the convexification leaves is that of the Hessian it leaves, to the bit.
+        let mut convexification = Convexification::default();
+        let mut h = Mat::zeros(s.n_z, s.n_z);
+        inst.convexified_hessian(s, &hold, 1e-8, true, &mut h, &mut convexification);
+        prop_assert_eq!(&h, &first.0);
+        if let Some(factor) = convexification.factor() {
+            let direct = wdsmpc::linalg::cholesky(&h).expect("convex QP");
+            for i in 0..s.n_z {
+                prop_assert_eq!(&factor.row(i)[..=i], &direct.row(i)[..=i]);
+            }
+        }
         // Unlimited elastic rows: when the method solves the QP its solution must be right;
         // it may hand over (iteration limit on long degenerate walks, or a penalty too small).
         if let Ok((out, _)) = solver.solve_active_set(&first.0, &first.1, &first.2, &first.3) {
@@ -243,6 +277,13 @@ proptest! {
             return Ok(());
         }
         check_against_clarabel(s, &first, &out).map_err(|e| label("first QP", e))?;
+        // With its Hessian's factor given, as the SQP gives the convexification's: the same
+        // solution, to the bit.
+        let mut factored = new_solver();
+        factored.hessian_factor(&wdsmpc::linalg::cholesky(&first.0).expect("convex QP"));
+        let again = factored.solve(&first.0, &first.1, &first.2, &first.3);
+        prop_assert_eq!(&again.x, &out.x);
+        prop_assert_eq!(&again.y, &out.y);
         let mut ipm = DenseIpm::new(
             s.n_z, n_xi, s.row_groups(), s.constraints.clone(), QpSettings::default(),
         )

@@ -163,6 +163,11 @@ pub struct ActiveSetQp {
     /// The method's matrices, kept from one QP to the next (taken by a run, given back when it
     /// ends).
     buffers: RefCell<Buffers>,
+    /// The Cholesky factor of the current QP's `h_dense`, when the caller gave it
+    /// ([`QpSolver::hessian_factor`], `factor_given`): a run's first factorisation of `K` is
+    /// then a copy where no slack is `On`.
+    given_factor: Mat,
+    factor_given: bool,
 }
 
 /// The `n_z × n_z` matrices of one run: `K`, its Cholesky factor and that of `S`.
@@ -215,6 +220,8 @@ impl ActiveSetQp {
             elastic_limit: ELASTIC_LIMIT,
             previous: None,
             buffers: RefCell::default(),
+            given_factor: Mat::default(),
+            factor_given: false,
         })
     }
 
@@ -281,6 +288,11 @@ impl QpSolver for ActiveSetQp {
         self.solve_near(h_dense, h_diag, q, b, None)
     }
 
+    fn hessian_factor(&mut self, factor: &Mat) {
+        self.given_factor.clone_from(factor);
+        self.factor_given = true;
+    }
+
     /// From the current point, or from `x0` when the current point violates more hard rows
     /// than the elastic limit (a start far from feasible, `x0` a feasible point such as
     /// another start).
@@ -299,6 +311,7 @@ impl QpSolver for ActiveSetQp {
             from_hint = true;
             result = self.run(h_dense, h_diag, q, b, None, Some(x0));
         }
+        self.factor_given = false;
         match result {
             Ok((out, elastic, working)) => {
                 self.previous = Some(working);
@@ -358,6 +371,9 @@ struct Method<'a> {
     ls: Mat,
     /// Where `K` is built before it is factored.
     k: Mat,
+    /// Whether `K` was factored in this run (the given factor of `h_dense` serves the first
+    /// time only: later `K` has changed).
+    factored: bool,
     dz: Vec<f64>,
     /// `a_gᵀ dz` per group.
     t: Vec<f64>,
@@ -463,6 +479,7 @@ impl<'a> Method<'a> {
             y_l: vec![0.0; n_z],
             ls,
             k,
+            factored: false,
             dz,
             t: t.clone(),
             lambda: Vec::new(),
@@ -531,23 +548,28 @@ impl<'a> Method<'a> {
     /// working set's factors on them.
     fn factor(&mut self) -> Result<(), Handover> {
         let qp = self.qp;
-        let k = &mut self.k;
-        k.clone_from(self.h_dense);
-        for (s, state) in self.soft.iter().zip(&self.state) {
-            if *state != SlackState::On || s.h == 0.0 {
-                continue;
-            }
-            let a = &qp.rows.groups[s.group].a;
-            for &(i, ai) in a {
-                let row = k.row_mut(i);
-                for &(j, aj) in a {
-                    row[j] += s.h * ai * aj;
+        let on = |(s, state): (&SoftRow, &SlackState)| *state == SlackState::On && s.h != 0.0;
+        let any_on = self.soft.iter().zip(&self.state).any(on);
+        if qp.factor_given && !self.factored && !any_on {
+            // K = h_dense, whose factor the caller computed.
+            self.l.clone_from(&qp.given_factor);
+        } else {
+            let k = &mut self.k;
+            k.clone_from(self.h_dense);
+            for (s, _) in self.soft.iter().zip(&self.state).filter(|&p| on(p)) {
+                let a = &qp.rows.groups[s.group].a;
+                for &(i, ai) in a {
+                    let row = k.row_mut(i);
+                    for &(j, aj) in a {
+                        row[j] += s.h * ai * aj;
+                    }
                 }
             }
+            if !linalg::cholesky_to(k, &mut self.l) {
+                return Err(Handover::NotPositiveDefinite);
+            }
         }
-        if !linalg::cholesky_to(k, &mut self.l) {
-            return Err(Handover::NotPositiveDefinite);
-        }
+        self.factored = true;
         self.linear_term();
         let rows = std::mem::take(&mut self.working);
         self.v.clear();

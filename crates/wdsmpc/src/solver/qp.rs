@@ -50,6 +50,12 @@ pub trait QpSolver {
     /// Called when an SQP solve starts, before its first QP: a backend that carries something
     /// from one QP to the next (a working set) drops it here.
     fn begin(&mut self) {}
+    /// The Cholesky factor (lower triangle) of the `h_dense` of the next solve, where the
+    /// caller has it, for a backend that factors `h_dense` (it holds for that solve only); by
+    /// default not used.
+    fn hessian_factor(&mut self, factor: &Mat) {
+        let _ = factor;
+    }
     /// The same QP, with `x0` a point that meets `A x0 ≤ b` (when given) for a backend that
     /// can start there; by default `x0` is not used.
     fn solve_near(

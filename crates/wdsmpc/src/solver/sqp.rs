@@ -109,10 +109,13 @@ impl SqpProblem for CondensedSqp<'_> {
         let (q, b) = qp_data(s, inst, w, g, &h_diag, self.ws);
         let hint = self.ws.feasible_hint.take().filter(|_| self.ws.step_form);
         let x0: Option<Vec<f64>> = hint.map(|h| h.iter().zip(w).map(|(h, w)| h - w).collect());
-        let mut qp = self
-            .ws
+        let ws = &mut *self.ws;
+        if let Some(factor) = ws.convexification.factor() {
+            ws.qp.hessian_factor(factor);
+        }
+        let mut qp = ws
             .qp
-            .solve_near(&self.ws.h_dense, &h_diag, &q, &b, x0.as_deref());
+            .solve_near(&ws.h_dense, &h_diag, &q, &b, x0.as_deref());
         if !self.ws.step_form {
             qp.x.iter_mut().zip(w).for_each(|(x, w)| *x -= w);
         }
