@@ -91,8 +91,10 @@ enum Command {
         out: PathBuf,
         #[command(flatten)]
         report: cmd_report::ReportArgs,
-        /// Strategies run side by side (default: one per core). The results are the same for
-        /// any value; only the measured solve times differ (use 1 for undisturbed timings).
+        /// Strategies run side by side (default: 1 when each controller solves its starts on
+        /// two threads, else one per core; side by side, a controller's starts share one
+        /// thread). The results are the same for any value; only the measured solve times
+        /// differ (1 gives undisturbed timings).
         #[arg(long, value_name = "N")]
         jobs: Option<usize>,
     },
@@ -210,7 +212,7 @@ fn run(cli: Cli) -> Result<()> {
             if jobs == Some(0) {
                 bail!("--jobs 0: give at least 1");
             }
-            let jobs = jobs.unwrap_or_else(|| parallel_runs::default_jobs(list.len()));
+            let jobs = jobs.unwrap_or_else(|| parallel_runs::default_jobs(&problem, list.len()));
             let runs = compare(&problem, &list, jobs)?;
             write_and_print(&out, &problem, &runs, &report)
         }

@@ -4,6 +4,12 @@
 //! backend use no shared state, no clock in a decision and no randomness), so the trajectories are
 //! the same whether the runs go one after the other or side by side; only the measured solve
 //! times differ, as runs on the two cores share caches and memory bandwidth.
+//!
+//! A controller with two or more starts already uses two cores (every second start on its
+//! helper thread, `wdsmpc::helper_thread`), so by default the runs go one after the other.
+//! Runs side by side (`--jobs 2` and more) keep each controller's starts on its own thread:
+//! with helpers as well, twice as many threads as cores would wait on one another, and the
+//! measured step times would say more about the contention than about the strategies.
 
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -15,9 +21,13 @@ use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use wdsmpc::sim::{self, ClosedLoopResult};
 use wdsmpc::{Problem, Strategy};
 
-/// How many worker threads `compare` uses by default: one per available core, at most one per
-/// strategy.
-pub fn default_jobs(strategies: usize) -> usize {
+/// How many worker threads `compare` uses by default: one when the controller runs its starts
+/// on two threads itself, else one per available core, at most one per strategy.
+pub fn default_jobs(problem: &Problem, strategies: usize) -> usize {
+    let solver = &problem.controller.solver;
+    if solver.parallel_starts && solver.starts.len() > 1 {
+        return 1;
+    }
     std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .min(strategies)
@@ -40,7 +50,7 @@ pub fn run_strategies(
     let style = ProgressStyle::with_template("{prefix:>5} [{bar:40}] {pos}/{len} steps {msg}")
         .expect("valid template")
         .progress_chars("=> ");
-    let one = |s: Strategy| -> Result<ClosedLoopResult> {
+    let one = |s: Strategy, problem: &Problem| -> Result<ClosedLoopResult> {
         let bar = bars.add(ProgressBar::new(steps));
         bar.set_style(style.clone());
         bar.set_prefix(s.name());
@@ -54,8 +64,12 @@ pub fn run_strategies(
     };
     let jobs = jobs.clamp(1, strategies.len().max(1));
     if jobs == 1 {
-        return strategies.iter().map(|&s| one(s)).collect();
+        return strategies.iter().map(|&s| one(s, problem)).collect();
     }
+    // Side by side, each controller keeps its starts on its own thread (module doc).
+    let mut side_by_side = problem.clone();
+    side_by_side.controller.solver.parallel_starts = false;
+    let problem = &side_by_side;
     let next = AtomicUsize::new(0);
     let slots: Mutex<Vec<Option<Result<ClosedLoopResult>>>> =
         Mutex::new((0..strategies.len()).map(|_| None).collect());
@@ -64,7 +78,7 @@ pub fn run_strategies(
             scope.spawn(|| loop {
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(&s) = strategies.get(i) else { break };
-                let result = one(s);
+                let result = one(s, problem);
                 slots.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(result);
             });
         }
