@@ -134,9 +134,14 @@ pub trait NewtonSystem {
         p_values: &[f64],
         term: &dyn Fn(usize) -> RowTerm,
     ) -> Result<(), FactorisationFailed>;
-    /// Solves the last factored system for `rhs` (`n + m`); `None` when the solution is not
-    /// finite.
-    fn solve(&mut self, rhs: &[f64]) -> Option<Vec<f64>>;
+    /// Solves the last factored system for `rhs` (`n + m`) into `sol` (resized, its storage
+    /// kept); `false` when the solution is not finite.
+    fn solve_into(&mut self, rhs: &[f64], sol: &mut Vec<f64>) -> bool;
+    /// [`Self::solve_into`] into a new vector; `None` when the solution is not finite.
+    fn solve(&mut self, rhs: &[f64]) -> Option<Vec<f64>> {
+        let mut sol = Vec::new();
+        self.solve_into(rhs, &mut sol).then_some(sol)
+    }
     /// Whether a solve costs little next to a factorisation, so that the centrality correctors
     /// (one solve each) pay for themselves.
     fn solves_are_cheap(&self) -> bool;
@@ -156,8 +161,8 @@ impl NewtonSystem for SparseKkt {
     ) -> Result<(), FactorisationFailed> {
         SparseKkt::factor(self, p_values, term)
     }
-    fn solve(&mut self, rhs: &[f64]) -> Option<Vec<f64>> {
-        SparseKkt::solve(self, rhs)
+    fn solve_into(&mut self, rhs: &[f64], sol: &mut Vec<f64>) -> bool {
+        SparseKkt::solve_into(self, rhs, sol)
     }
     /// On the Barcelona-size network without blocking the factorisation takes 45 % of an
     /// iteration and the two solves 13 %: the correctors cut the interior point's instructions
@@ -206,12 +211,21 @@ pub fn solve_from<P: BarrierProblem>(
     let mut kkt = KktResiduals::default();
     let mut converged = false;
     let max_iterations = settings.interior_point_max_iterations;
+    // The iteration's vectors, kept from one iteration to the next.
+    let (mut ax, mut dual, mut residual) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut weight, mut primal) = (Vec::new(), Vec::new());
+    let mut work = NewtonWork::default();
+    let (mut affine, mut step, mut candidate) = (Step::default(), Step::default(), Step::default());
+    let (mut aim, mut other_aim, mut trial_y) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut x_try, mut s_try, mut x_far, mut s_far) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for _ in 0..=max_iterations {
         // The SQP's stop test at the iterate, with `y` as the multipliers, and the duality gap.
         let g = p.gradient(&it.x);
-        let ax = rows.mul(&it.x);
-        let mut dual = a.tmul(&it.y);
-        let residual: Vec<f64> = ax.iter().zip(&b).map(|(ax, b)| ax - b).collect();
+        rows.mul_into(&it.x, &mut ax);
+        a.tmul_into(&it.y, &mut dual);
+        residual.clear();
+        residual.extend(ax.iter().zip(&b).map(|(ax, b)| ax - b));
         kkt = KktResiduals::of(&g, &dual, &residual, &it.y, n_eq, &b);
         let allowed = gap_allowed(objective, settings.kkt_tolerance);
         if kkt.max() <= settings.kkt_tolerance && gap(&it, n_eq) <= allowed {
@@ -223,12 +237,10 @@ pub fn solve_from<P: BarrierProblem>(
         }
         info.iterations += 1;
         let floor = MU_FLOOR * allowed / n_ineq;
-        let weight: Vec<f64> = (0..m)
-            .map(|r| if r < n_eq { 0.0 } else { it.y[r] / it.s[r] })
-            .collect();
-        let primal: Vec<f64> = (0..m)
-            .map(|r| residual[r] + if r < n_eq { 0.0 } else { it.s[r] })
-            .collect();
+        weight.clear();
+        weight.extend((0..m).map(|r| if r < n_eq { 0.0 } else { it.y[r] / it.s[r] }));
+        primal.clear();
+        primal.extend((0..m).map(|r| residual[r] + if r < n_eq { 0.0 } else { it.s[r] }));
         dual.iter_mut().zip(&g).for_each(|(d, g)| *d += g);
         let mu = gap(&it, n_eq) / n_ineq;
         let diagonal = |r: usize| {
@@ -283,7 +295,7 @@ pub fn solve_from<P: BarrierProblem>(
         } else {
             0
         };
-        let mut newton = |aim: &dyn Fn(usize) -> f64| {
+        let mut newton = |aim: &[f64], step: &mut Step, work: &mut NewtonWork| {
             newton_step(
                 &mut *kkt_system,
                 &rows,
@@ -292,14 +304,16 @@ pub fn solve_from<P: BarrierProblem>(
                 &dual,
                 (n_eq, &condensed, &weight),
                 aim,
+                work,
+                step,
             )
         };
         // Predictor: the Newton step towards μ = 0.
-        let Some(affine) = newton(&|r| it.s[r]) else {
+        if !newton(&it.s, &mut affine, &mut work) {
             status = SqpStatus::QpFailed;
             info.message = Some("interior-point step not finite".into());
             break;
-        };
+        }
         let alpha_p = to_boundary(&it.s[n_eq..], &affine.ds[n_eq..], 1.0);
         let alpha_d = to_boundary(&it.y[n_eq..], &affine.dy[n_eq..], 1.0);
         let mu_affine = (n_eq..m)
@@ -312,25 +326,25 @@ pub fn solve_from<P: BarrierProblem>(
         let target = (sigma * mu).max(floor);
         // Corrector: towards σμ, with the predictor's second-order term; where the correction
         // spoils descent, the plain Newton step towards σμ.
-        // Each step's aim per inequality row (the equality rows have none).
-        let aims = |aim: &dyn Fn(usize) -> f64| -> Vec<f64> {
-            (0..m)
-                .map(|r| if r < n_eq { 0.0 } else { aim(r) })
-                .collect()
+        // Each step's aim per inequality row (the equality rows have none), into `buf`.
+        let aims = |buf: &mut Vec<f64>, aim: &dyn Fn(usize) -> f64| {
+            buf.clear();
+            buf.extend((0..m).map(|r| if r < n_eq { 0.0 } else { aim(r) }));
         };
-        let mehrotra = aims(&|r| it.s[r] + (affine.ds[r] * affine.dy[r] - target) / it.y[r]);
-        let corrected = newton(&|r| mehrotra[r])
-            .filter(|step| descends(&g, step, &it.s, target, n_eq))
-            .map(|step| (step, mehrotra))
-            .or_else(|| {
-                let plain = aims(&|r| it.s[r] - target / it.y[r]);
-                newton(&|r| plain[r]).map(|step| (step, plain))
-            });
-        let Some((mut step, mut aim)) = corrected else {
+        aims(&mut aim, &|r| {
+            it.s[r] + (affine.ds[r] * affine.dy[r] - target) / it.y[r]
+        });
+        let mut solved =
+            newton(&aim, &mut step, &mut work) && descends(&g, &step, &it.s, target, n_eq);
+        if !solved {
+            aims(&mut aim, &|r| it.s[r] - target / it.y[r]);
+            solved = newton(&aim, &mut step, &mut work);
+        }
+        if !solved {
             status = SqpStatus::QpFailed;
             info.message = Some("interior-point step not finite".into());
             break;
-        };
+        }
         // Centrality correctors (Gondzio): where a few rows' products s_r y_r, far from the
         // target, stop the step short, aim those products back into a band around the target at
         // a longer step, on the same factorisation; kept while the step grows.
@@ -348,7 +362,7 @@ pub fn solve_from<P: BarrierProblem>(
             }
             let trial = (CORRECTOR_REACH.0 * alpha + CORRECTOR_REACH.1).min(1.0);
             let (low, high) = (CENTRALITY_BAND.0 * target, CENTRALITY_BAND.1 * target);
-            let pushed = aims(&|r| {
+            aims(&mut other_aim, &|r| {
                 let v = (it.s[r] + trial * step.ds[r]) * (it.y[r] + trial * step.dy[r]);
                 let t = if v < low {
                     low - v
@@ -359,24 +373,20 @@ pub fn solve_from<P: BarrierProblem>(
                 };
                 aim[r] - t / it.y[r]
             });
-            let Some(better) = newton(&|r| pushed[r])
-                .filter(|step| descends(&g, step, &it.s, target, n_eq))
-                .filter(|candidate| reach(candidate) >= alpha + CORRECTOR_GAIN * (trial - alpha))
-            else {
+            let better = newton(&other_aim, &mut candidate, &mut work)
+                && descends(&g, &candidate, &it.s, target, n_eq)
+                && reach(&candidate) >= alpha + CORRECTOR_GAIN * (trial - alpha);
+            if !better {
                 break;
-            };
-            step = better;
-            aim = pushed;
+            }
+            std::mem::swap(&mut step, &mut candidate);
+            std::mem::swap(&mut aim, &mut other_aim);
         }
         info.qp_iterations += 1;
         let alpha_d = to_boundary(&it.y[n_eq..], &step.dy[n_eq..], TO_BOUNDARY);
         let mut alpha_p = to_boundary(&it.s[n_eq..], &step.ds[n_eq..], TO_BOUNDARY);
         // Sufficient decrease of the merit along the primal step.
-        let mut trial_y: Vec<f64> =
-            it.y.iter()
-                .zip(&step.dy)
-                .map(|(y, d)| y + alpha_d * d)
-                .collect();
+        axpy_into(&it.y, alpha_d, &step.dy, &mut trial_y);
         merit_weight = merit_weight.max(1.1 * linalg::norm_inf(&trial_y));
         let violation = violation_of(&primal);
         let merit_at = |f: f64, s: &[f64], scale: f64| -> f64 {
@@ -392,20 +402,21 @@ pub fn solve_from<P: BarrierProblem>(
         let slope = linalg::dot(&g, &step.dx)
             - target * (n_eq..m).map(|r| step.ds[r] / it.s[r]).sum::<f64>()
             - merit_weight * violation;
-        let mut accepted = None;
+        // The merit and objective at the accepted point, which is in `x_try`, `s_try`.
+        let mut accepted: Option<(f64, f64)> = None;
         for _ in 0..=settings.max_backtracks {
-            let x: Vec<f64> = axpy_new(&it.x, alpha_p, &step.dx);
-            let s: Vec<f64> = axpy_new(&it.s, alpha_p, &step.ds);
-            let (phi, f) = merit(&x, &s, 1.0 - alpha_p);
+            axpy_into(&it.x, alpha_p, &step.dx, &mut x_try);
+            axpy_into(&it.s, alpha_p, &step.ds, &mut s_try);
+            let (phi, f) = merit(&x_try, &s_try, 1.0 - alpha_p);
             if phi.is_finite() && (slope >= 0.0 || phi <= phi0 + settings.armijo * alpha_p * slope)
             {
-                accepted = Some((x, s, phi, f));
+                accepted = Some((phi, f));
                 break;
             }
             alpha_p *= 0.5;
         }
         let settled = alpha_p == 1.0 && alpha_d == 1.0 && target == floor && slope < 0.0;
-        if let Some((_, _, phi1, _)) = accepted.as_ref().filter(|_| settled) {
+        if let Some((phi1, _)) = accepted.filter(|_| settled) {
             // The barrier has settled and the full step was taken: where the merit is flatter
             // along the step than the model, the step converges linearly; go to the minimiser
             // of the merit's parabola along it, primal and dual alike, inside the boundary.
@@ -428,30 +439,28 @@ pub fn solve_from<P: BarrierProblem>(
                 longest
             };
             if alpha > 1.25 {
-                let x = axpy_new(&it.x, alpha, &step.dx);
-                let s = axpy_new(&it.s, alpha, &step.ds);
-                let (phi, f) = merit(&x, &s, (1.0 - alpha).abs());
-                if phi.is_finite() && phi < *phi1 {
-                    trial_y = axpy_new(&it.y, alpha, &step.dy);
-                    accepted = Some((x, s, phi, f));
+                axpy_into(&it.x, alpha, &step.dx, &mut x_far);
+                axpy_into(&it.s, alpha, &step.ds, &mut s_far);
+                let (phi, f) = merit(&x_far, &s_far, (1.0 - alpha).abs());
+                if phi.is_finite() && phi < phi1 {
+                    axpy_into(&it.y, alpha, &step.dy, &mut trial_y);
+                    std::mem::swap(&mut x_try, &mut x_far);
+                    std::mem::swap(&mut s_try, &mut s_far);
+                    accepted = Some((phi, f));
                 }
             }
         }
-        let accepted = accepted
-            .map(|(x, s, _, f)| {
-                objective = f;
-                it.x = x;
-                it.s = s;
-            })
-            .is_some();
-        if !accepted {
+        let Some((_, f)) = accepted else {
             status = SqpStatus::LineSearchFailed;
             info.message = Some(format!(
                 "interior point: no sufficient decrease (directional derivative {slope:.3e})"
             ));
             break;
-        }
-        it.y = trial_y;
+        };
+        objective = f;
+        std::mem::swap(&mut it.x, &mut x_try);
+        std::mem::swap(&mut it.s, &mut s_try);
+        std::mem::swap(&mut it.y, &mut trial_y);
         // Keep each multiplier within a factor of μ / s (the rows' s keep the equality's 0).
         let mu_new = gap(&it, n_eq) / n_ineq;
         for r in n_eq..m {
@@ -498,17 +507,28 @@ fn initial_iterate(a: &Constraints, b: &[f64], n_eq: usize, x0: &[f64], g0: &[f6
 }
 
 /// A step in every part of the iterate.
+#[derive(Default)]
 struct Step {
     dx: Vec<f64>,
     ds: Vec<f64>,
     dy: Vec<f64>,
 }
 
+/// What [`newton_step`] writes on its way, kept from one step to the next.
+#[derive(Default)]
+struct NewtonWork {
+    row_rhs: Vec<f64>,
+    rhs: Vec<f64>,
+    sol: Vec<f64>,
+    adx: Vec<f64>,
+}
+
 /// Solves the factored system for the step whose inequality rows aim at `s_r = aim(r)` in the
-/// linearised complementarity (`aim(r) = (s∘y − target + correction)_r / y_r`); `None` when the
-/// solve fails. `rows = (n_eq, condensed, weight)`: a condensed row is eliminated, its term
-/// `w_r a_r a_rᵀ` is in the Hessian, so its right-hand side moves into the `x` block and its
-/// `dy_r = w_r (a_r dx − rhs_r)` follows from `dx`.
+/// linearised complementarity (`aim(r) = (s∘y − target + correction)_r / y_r`), into `step`;
+/// `false` when the solve fails. `rows = (n_eq, condensed, weight)`: a condensed row is
+/// eliminated, its term `w_r a_r a_rᵀ` is in the Hessian, so its right-hand side moves into
+/// the `x` block and its `dy_r = w_r (a_r dx − rhs_r)` follows from `dx`.
+#[allow(clippy::too_many_arguments)]
 fn newton_step(
     kkt: &mut dyn NewtonSystem,
     rows_of_a: &RowMajor,
@@ -516,22 +536,30 @@ fn newton_step(
     primal: &[f64],
     dual: &[f64],
     rows: (usize, &[bool], &[f64]),
-    aim: impl Fn(usize) -> f64,
-) -> Option<Step> {
+    aim: &[f64],
+    work: &mut NewtonWork,
+    step: &mut Step,
+) -> bool {
     let (n_eq, condensed, weight) = rows;
     let n = it.x.len();
     let m = primal.len();
-    let row_rhs: Vec<f64> = (0..m)
-        .map(|r| {
-            if r < n_eq {
-                -primal[r]
-            } else {
-                -primal[r] + aim(r)
-            }
-        })
-        .collect();
+    let NewtonWork {
+        row_rhs,
+        rhs,
+        sol,
+        adx,
+    } = work;
+    row_rhs.clear();
+    row_rhs.extend((0..m).map(|r| {
+        if r < n_eq {
+            -primal[r]
+        } else {
+            -primal[r] + aim[r]
+        }
+    }));
     // The condensed rows' right-hand sides, carried into the x block: Σ_r w_r rhs_r a_r.
-    let mut rhs: Vec<f64> = dual.iter().map(|d| -d).collect();
+    rhs.clear();
+    rhs.extend(dual.iter().map(|d| -d));
     for r in (0..m).filter(|&r| condensed[r]) {
         let (cols, vals) = rows_of_a.row(r);
         let carried = weight[r] * row_rhs[r];
@@ -540,17 +568,21 @@ fn newton_step(
         }
     }
     rhs.extend((0..m).map(|r| if condensed[r] { 0.0 } else { row_rhs[r] }));
-    let mut sol = kkt.solve(&rhs)?;
-    let mut dy = sol.split_off(n);
-    let dx = sol;
-    let adx = rows_of_a.mul(&dx);
-    for r in (0..m).filter(|&r| condensed[r]) {
-        dy[r] = weight[r] * (adx[r] - row_rhs[r]);
+    if !kkt.solve_into(rhs, sol) {
+        return false;
     }
-    let ds = (0..m)
-        .map(|r| if r < n_eq { 0.0 } else { -primal[r] - adx[r] })
-        .collect();
-    Some(Step { dx, ds, dy })
+    step.dx.clear();
+    step.dx.extend_from_slice(&sol[..n]);
+    step.dy.clear();
+    step.dy.extend_from_slice(&sol[n..]);
+    rows_of_a.mul_into(&step.dx, adx);
+    for r in (0..m).filter(|&r| condensed[r]) {
+        step.dy[r] = weight[r] * (adx[r] - row_rhs[r]);
+    }
+    step.ds.clear();
+    step.ds
+        .extend((0..m).map(|r| if r < n_eq { 0.0 } else { -primal[r] - adx[r] }));
+    true
 }
 
 /// The longest step [`solve_from`] extrapolates to, in multiples of the Newton step.
@@ -570,8 +602,10 @@ fn to_boundary(v: &[f64], dv: &[f64], fraction: f64) -> f64 {
     to_boundary_within(v, dv, fraction, 1.0)
 }
 
-fn axpy_new(x: &[f64], alpha: f64, d: &[f64]) -> Vec<f64> {
-    x.iter().zip(d).map(|(x, d)| x + alpha * d).collect()
+/// `out = x + α d` (its storage kept).
+fn axpy_into(x: &[f64], alpha: f64, d: &[f64], out: &mut Vec<f64>) {
+    out.clear();
+    out.extend(x.iter().zip(d).map(|(x, d)| x + alpha * d));
 }
 
 /// The duality gap `Σ s_r y_r` over the inequality rows: how far the objective may be above the

@@ -105,7 +105,15 @@ impl RowMajor {
 
     /// `A x`, row by row.
     pub fn mul(&self, x: &[f64]) -> Vec<f64> {
-        (0..self.n_rows()).map(|r| self.row_dot(r, x)).collect()
+        let mut out = Vec::new();
+        self.mul_into(x, &mut out);
+        out
+    }
+
+    /// [`Self::mul`] into `out` (its storage kept).
+    pub fn mul_into(&self, x: &[f64], out: &mut Vec<f64>) {
+        out.clear();
+        out.extend((0..self.n_rows()).map(|r| self.row_dot(r, x)));
     }
 }
 
@@ -201,16 +209,22 @@ impl Constraints {
 
     /// `Aᵀ y`.
     pub fn tmul(&self, y: &[f64]) -> Vec<f64> {
-        (0..self.a.n)
-            .map(|c| {
-                let range = self.a.colptr[c]..self.a.colptr[c + 1];
-                self.a.rowval[range.clone()]
-                    .iter()
-                    .zip(&self.a.nzval[range])
-                    .map(|(&r, v)| v * y[r])
-                    .sum()
-            })
-            .collect()
+        let mut out = Vec::new();
+        self.tmul_into(y, &mut out);
+        out
+    }
+
+    /// [`Self::tmul`] into `out` (its storage kept).
+    pub fn tmul_into(&self, y: &[f64], out: &mut Vec<f64>) {
+        out.clear();
+        out.extend((0..self.a.n).map(|c| {
+            let range = self.a.colptr[c]..self.a.colptr[c + 1];
+            self.a.rowval[range.clone()]
+                .iter()
+                .zip(&self.a.nzval[range])
+                .map(|(&r, v)| v * y[r])
+                .sum::<f64>()
+        }));
     }
 }
 

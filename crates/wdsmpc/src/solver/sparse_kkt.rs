@@ -183,12 +183,22 @@ impl SparseKkt {
     /// Solves the last factored system for `rhs` (`n + m`), refined against the exact system;
     /// `None` when the solution is not finite.
     pub fn solve(&mut self, rhs: &[f64]) -> Option<Vec<f64>> {
-        let factor = self.factor.as_mut()?;
-        let mut sol = rhs.to_vec();
-        factor.solve(&mut sol);
+        let mut sol = Vec::new();
+        self.solve_into(rhs, &mut sol).then_some(sol)
+    }
+
+    /// [`Self::solve`] into `sol` (its storage kept); `false` when there is no factorisation
+    /// or the solution is not finite.
+    pub fn solve_into(&mut self, rhs: &[f64], sol: &mut Vec<f64>) -> bool {
+        let Some(factor) = self.factor.as_mut() else {
+            return false;
+        };
+        sol.clear();
+        sol.extend_from_slice(rhs);
+        factor.solve(sol);
         let rhs_norm = linalg::norm_inf(rhs).max(1.0);
         for _ in 0..self.refinement.max_steps {
-            let mut residual = self.exact_residual(rhs, &sol);
+            let mut residual = self.exact_residual(rhs, sol);
             if linalg::norm_inf(&residual) <= self.refinement.tolerance * rhs_norm {
                 break;
             }
@@ -196,7 +206,7 @@ impl SparseKkt {
             factor.solve(&mut residual);
             sol.iter_mut().zip(&residual).for_each(|(s, d)| *s += d);
         }
-        sol.iter().all(|v| v.is_finite()).then_some(sol)
+        sol.iter().all(|v| v.is_finite())
     }
 
     /// Whether the last factorisation met every pivot with the sign it was given (no pivot

@@ -542,10 +542,11 @@ impl NewtonSystem for ReducedKkt {
         })
     }
 
-    fn solve(&mut self, rhs: &[f64]) -> Option<Vec<f64>> {
-        let mut sol = vec![0.0; rhs.len()];
-        self.solve_once(rhs, &mut sol);
-        sol.iter().all(|v| v.is_finite()).then_some(sol)
+    fn solve_into(&mut self, rhs: &[f64], sol: &mut Vec<f64>) -> bool {
+        sol.clear();
+        sol.resize(rhs.len(), 0.0);
+        self.solve_once(rhs, sol);
+        sol.iter().all(|v| v.is_finite())
     }
     /// Each solve passes over every row to eliminate and recover them, so a corrector costs a
     /// good part of a factorisation: on four Barcelona idib plans they saved 7 % of the
