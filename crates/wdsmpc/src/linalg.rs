@@ -22,6 +22,23 @@ impl Mat {
         }
     }
 
+    /// Makes this the `rows × cols` matrix of zeros, in the storage it has (grown if needed):
+    /// for buffers kept from one use to the next.
+    pub fn reset(&mut self, rows: usize, cols: usize) {
+        self.rows = rows;
+        self.cols = cols;
+        self.data.clear();
+        self.data.resize(rows * cols, 0.0);
+    }
+
+    /// Gives this matrix the shape `rows × cols`, its entries left as they were where it had
+    /// that shape already, else zeros: for buffers whose every entry read is written first.
+    pub fn fit(&mut self, rows: usize, cols: usize) {
+        if (self.rows, self.cols) != (rows, cols) {
+            self.reset(rows, cols);
+        }
+    }
+
     /// The `n × n` identity.
     pub fn identity(n: usize) -> Self {
         let mut m = Mat::zeros(n, n);
@@ -361,9 +378,7 @@ pub fn has_pivots_above(a: &Mat, floor: &[f64], scratch: &mut EnvelopeScratch) -
     // Where the envelope is most of the triangle, the dense factorisation is the faster.
     let envelope: usize = first.iter().enumerate().map(|(i, f)| i + 1 - f).sum();
     if 4 * envelope >= 3 * (n * (n + 1) / 2) {
-        if (dense.rows, dense.cols) != (n, n) {
-            *dense = Mat::zeros(n, n);
-        }
+        dense.fit(n, n);
         *dense_done = factor_rows(&a.data, n, &mut dense.data, floor);
         return *dense_done;
     }
@@ -427,13 +442,12 @@ pub fn cholesky(a: &Mat) -> Option<Mat> {
     cholesky_into(&a.data, n, &mut l.data).then_some(l)
 }
 
-/// [`cholesky`] into `l`, resized to `a`'s shape when it is not (its upper triangle is left as
-/// it was); `false` when `A` is not positive definite, `l` then holding part of the factor.
+/// [`cholesky`] into `l` (fitted to `a`'s shape, its storage reused; the upper triangle is
+/// neither read nor written); `false` when `A` is not positive definite, `l` then holding part
+/// of the factor.
 pub fn cholesky_to(a: &Mat, l: &mut Mat) -> bool {
     let n = a.rows();
-    if (l.rows, l.cols) != (n, n) {
-        *l = Mat::zeros(n, n);
-    }
+    l.fit(n, n);
     cholesky_into(&a.data, n, &mut l.data)
 }
 

@@ -63,8 +63,8 @@ pub struct Convexification {
     margin: Vec<f64>,
     envelope: linalg::EnvelopeScratch,
     factor: Mat,
-    /// The fraction whose trial `factor` belongs to, when the last call accepted that trial.
-    factor_of: Option<f64>,
+    /// Whether `factor` is that of the Hessian the last call left.
+    factor_valid: bool,
 }
 
 impl Convexification {
@@ -72,7 +72,7 @@ impl Convexification {
     /// its test of the accepted fraction computed it densely: what the active set would
     /// compute from that Hessian, to the bit.
     pub fn factor(&self) -> Option<&Mat> {
-        self.factor_of.is_some().then_some(&self.factor)
+        self.factor_valid.then_some(&self.factor)
     }
 }
 
@@ -89,16 +89,14 @@ pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat, with: &mut Con
         margin,
         envelope,
         factor,
-        factor_of,
+        factor_valid,
         ..
     } = with;
-    *factor_of = None;
+    *factor_valid = false;
     margin.clear();
     margin.extend((0..n).map(|i| 1e-9 * (1.0 + h[(i, i)].abs())));
     // `h + θ negative`, into one buffer for every trial.
-    if (trial.rows(), trial.cols()) != (n, n) {
-        *trial = Mat::zeros(n, n);
-    }
+    trial.fit(n, n);
     let fill = |trial: &mut Mat, theta: f64| {
         let sums = h.as_slice().iter().zip(negative.as_slice());
         for (t, (h, neg)) in trial.as_mut_slice().iter_mut().zip(sums) {
@@ -120,7 +118,7 @@ pub(crate) fn add_negative_curvature(h: &mut Mat, negative: &Mat, with: &mut Con
         return;
     };
     fill(trial, theta);
-    *factor_of = factored.filter(|&f| f == theta);
+    *factor_valid = factored == Some(theta);
     std::mem::swap(h, trial);
 }
 
@@ -874,13 +872,9 @@ impl OcpInstance {
         } else {
             &s.h_quad_inputs
         });
-        convexification.factor_of = None;
+        convexification.factor_valid = false;
         let mut negative = std::mem::take(&mut convexification.negative);
-        if (negative.rows(), negative.cols()) == (s.n_z, s.n_z) {
-            negative.as_mut_slice().fill(0.0);
-        } else {
-            negative = Mat::zeros(s.n_z, s.n_z);
-        }
+        negative.reset(s.n_z, s.n_z);
         let mut any_negative = false;
         for j in 0..s.horizon {
             for p in &s.pumps {

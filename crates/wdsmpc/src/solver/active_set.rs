@@ -458,11 +458,7 @@ impl<'a> Method<'a> {
             .collect();
         let Buffers { k, l, mut ls } = qp.buffers.take();
         // `S`'s factor grows row by row from zero.
-        if (ls.rows(), ls.cols()) == (n_z, n_z) {
-            ls.as_mut_slice().fill(0.0);
-        } else {
-            ls = Mat::zeros(n_z, n_z);
-        }
+        ls.reset(n_z, n_z);
         let mut method = Method {
             qp,
             h_dense,
