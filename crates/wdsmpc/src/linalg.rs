@@ -1,8 +1,10 @@
 //! Small dense linear algebra: a row-major matrix and the few factorisations the model needs
 //! (orthonormal bases of a row space and of a null space, a minimum-norm solve).
 //!
-//! The matrices here are network-sized (junctions × actuators) or horizon-sized; they are built
-//! once per problem structure, so clarity wins over blocking for cache.
+//! The matrices here are network-sized (junctions × actuators) or horizon-sized; most are built
+//! once per problem structure, so clarity wins over blocking for cache. The exception is the
+//! dense Cholesky factorisation, which the condensed QP solvers run at every iteration: it
+//! computes four entries of a row at a time.
 
 /// A dense row-major matrix of `f64` (`Default`: the empty `0 × 0` one).
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -330,6 +332,7 @@ pub fn cholesky_inverse(a: &Mat) -> Option<Mat> {
 /// Whether the symmetric `A` is positive definite, by a Cholesky factorisation restricted to
 /// the envelope of `A` (in each row, from its first nonzero entry to the diagonal). The envelope
 /// holds all fill of `L`, so this is exact; a banded matrix costs `n · bandwidth²`, not `n³/3`.
+/// Where the envelope is most of the triangle, the dense factorisation runs instead.
 pub fn is_positive_definite(a: &Mat) -> bool {
     is_positive_definite_with(a, &mut EnvelopeScratch::default())
 }
