@@ -345,18 +345,19 @@ pub fn solve_from<P: BarrierProblem>(
             info.message = Some("interior-point step not finite".into());
             break;
         }
+        // The primal and dual step lengths to the boundary.
+        let reach = |step: &Step| {
+            (
+                to_boundary(&it.s[n_eq..], &step.ds[n_eq..], TO_BOUNDARY),
+                to_boundary(&it.y[n_eq..], &step.dy[n_eq..], TO_BOUNDARY),
+            )
+        };
+        let (mut alpha_p, mut alpha_d) = reach(&step);
         // Centrality correctors (Gondzio): where a few rows' products s_r y_r, far from the
         // target, stop the step short, aim those products back into a band around the target at
         // a longer step, on the same factorisation; kept while the step grows.
         for _ in 0..correctors {
-            let reach = |step: &Step| {
-                to_boundary(&it.s[n_eq..], &step.ds[n_eq..], TO_BOUNDARY).min(to_boundary(
-                    &it.y[n_eq..],
-                    &step.dy[n_eq..],
-                    TO_BOUNDARY,
-                ))
-            };
-            let alpha = reach(&step);
+            let alpha = alpha_p.min(alpha_d);
             if alpha >= 1.0 {
                 break;
             }
@@ -373,18 +374,21 @@ pub fn solve_from<P: BarrierProblem>(
                 };
                 aim[r] - t / it.y[r]
             });
-            let better = newton(&other_aim, &mut candidate, &mut work)
-                && descends(&g, &candidate, &it.s, target, n_eq)
-                && reach(&candidate) >= alpha + CORRECTOR_GAIN * (trial - alpha);
-            if !better {
+            if !(newton(&other_aim, &mut candidate, &mut work)
+                && descends(&g, &candidate, &it.s, target, n_eq))
+            {
+                break;
+            }
+            let (candidate_p, candidate_d) = reach(&candidate);
+            let grows = candidate_p.min(candidate_d) >= alpha + CORRECTOR_GAIN * (trial - alpha);
+            if !grows {
                 break;
             }
             std::mem::swap(&mut step, &mut candidate);
             std::mem::swap(&mut aim, &mut other_aim);
+            (alpha_p, alpha_d) = (candidate_p, candidate_d);
         }
         info.qp_iterations += 1;
-        let alpha_d = to_boundary(&it.y[n_eq..], &step.dy[n_eq..], TO_BOUNDARY);
-        let mut alpha_p = to_boundary(&it.s[n_eq..], &step.ds[n_eq..], TO_BOUNDARY);
         // Sufficient decrease of the merit along the primal step.
         axpy_into(&it.y, alpha_d, &step.dy, &mut trial_y);
         merit_weight = merit_weight.max(1.1 * linalg::norm_inf(&trial_y));

@@ -128,6 +128,7 @@ struct Work {
     r_tilde: Vec<f64>,
     rd: Vec<f64>,
     reduced_rhs: Vec<f64>,
+    reduced_sol: Vec<f64>,
     per_block: Vec<f64>,
 }
 
@@ -403,13 +404,12 @@ impl ReducedKkt {
             }
         }
         // Step 4: the reduced system, its solution into db and the balance multipliers.
-        let reduced = self.reduced.solve(&w.reduced_rhs);
-        match reduced {
-            Some(reduced) => {
-                sol[..self.n_b].copy_from_slice(&reduced[..self.n_b]);
-                sol[n..n + self.n_balance].copy_from_slice(&reduced[self.n_b..]);
-            }
-            None => sol.fill(f64::NAN),
+        if self.reduced.solve_into(&w.reduced_rhs, &mut w.reduced_sol) {
+            let reduced = &w.reduced_sol;
+            sol[..self.n_b].copy_from_slice(&reduced[..self.n_b]);
+            sol[n..n + self.n_balance].copy_from_slice(&reduced[self.n_b..]);
+        } else {
+            sol.fill(f64::NAN);
         }
         // Back: each level from db, the slacks from the level, the dynamics multipliers by a
         // backward sum over the steps.
