@@ -5,7 +5,7 @@
 mod common;
 
 use proptest::prelude::*;
-use wdsmpc::linalg::Mat;
+use wdsmpc::linalg::{self, Mat};
 use wdsmpc::mpc::Mpc;
 use wdsmpc::ocp::{OcpInstance, OcpStructure};
 use wdsmpc::solver::dense_ipm::DenseIpm;
@@ -40,8 +40,11 @@ struct Agreement {
     stationarity: [f64; 2],
     /// `max(A x − b)₊` of each.
     violation: [f64; 2],
-    /// `max_i |y_i (b − A x)_i|` and `max(−y)₊` of each, scaled by `1 + ‖q‖∞`.
+    /// The duality gap `Σ_i |y_i (b − A x)_i|` of each, scaled by `1 + ‖Aᵀy‖∞` (as the dense
+    /// interior point judges its own): it bounds how far the objective lies above the optimum.
     complementarity: [f64; 2],
+    /// `max(−y)₊` of each, scaled by `1 + ‖q‖∞`.
+    dual_violation: [f64; 2],
 }
 
 /// The QP of the first SQP iteration from the hold start, in both forms: the condensed Hessian is
@@ -114,10 +117,12 @@ fn both_qps(s: &OcpStructure, inst: &OcpInstance, w: &[f64]) -> Agreement {
     let stationarity = |x: &[f64], y: &[f64]| qp.stationarity(x, &s.constraints.tmul(y)) / qscale;
     let complementarity = |x: &[f64], y: &[f64]| {
         let ax = s.constraints.mul(x);
-        (0..ax.len()).fold(0.0f64, |m, i| {
-            m.max((y[i] * (inst.b[i] - ax[i])).abs()).max(-y[i])
-        }) / qscale
+        let gap: f64 = (0..ax.len())
+            .map(|i| (y[i] * (inst.b[i] - ax[i])).abs())
+            .sum();
+        gap / (1.0 + linalg::norm_inf(&s.constraints.tmul(y)))
     };
+    let dual_violation = |y: &[f64]| y.iter().fold(0.0f64, |m, v| m.max(-v)) / qscale;
     let h_distance = qp.h_distance(&a.x, &b.x);
     Agreement {
         objective: [qp.objective(&a.x), qp.objective(&b.x)],
@@ -125,6 +130,7 @@ fn both_qps(s: &OcpStructure, inst: &OcpInstance, w: &[f64]) -> Agreement {
         stationarity: [stationarity(&a.x, &a.y), stationarity(&b.x, &b.y)],
         violation: [inst.violation(s, &a.x), inst.violation(s, &b.x)],
         complementarity: [complementarity(&a.x, &a.y), complementarity(&b.x, &b.y)],
+        dual_violation: [dual_violation(&a.y), dual_violation(&b.y)],
     }
 }
 
@@ -150,12 +156,18 @@ proptest! {
         let scale = 1.0 + r.objective[0].abs();
         // The same optimal value, and solutions within the optimality gap of each other in the
         // Hessian norm (directions of tiny curvature may differ a little in x, not in value).
-        // The dense IPM lands on the optimum (complementarity ~1e-14); Clarabel on the lifted
+        // The dense IPM lands on the optimum; Clarabel on the lifted
         // form stops within 1.1e-6 relative of it on the worst instance seen.
         prop_assert!((r.objective[0] - r.objective[1]).abs() < 1e-5 * scale, "objectives {:?}", r.objective);
         prop_assert!(r.h_distance < 1e-5 * scale, "H-distance {:e}", r.h_distance);
+        // The duality gap bounds each form's distance to the optimum. The dense IPM stops at a
+        // gap of 1e-10 (1 + ‖Aᵀy‖∞) and was seen at most 1e-10 in 400 cases. Clarabel judges
+        // its gap in its own scaled problem: seen up to 1.2e-8 here (hour 44, idib, its value
+        // 2.4e-9 relative above the dense IPM's), so its bound is 1e-6.
+        prop_assert!(r.complementarity[0] < 1e-9, "duality gaps {:?}", r.complementarity);
+        prop_assert!(r.complementarity[1] < 1e-6, "duality gaps {:?}", r.complementarity);
         for form in 0..2 {
-            prop_assert!(r.complementarity[form] < 1e-8, "complementarity {:?}", r.complementarity);
+            prop_assert!(r.dual_violation[form] < 1e-8, "negative multipliers {:?}", r.dual_violation);
         }
         // The lifted multipliers are multipliers of the condensed QP (what the SQP uses).
         for form in 0..2 {
