@@ -1,6 +1,7 @@
-//! wdsmpc's active-set QP solver against an exact hand-solved QP, against Clarabel (the
-//! reference backend) on random SQP subproblems of every strategy, from feasible points and from
-//! points that violate hard rows, and in closed loop against the dense interior-point method.
+//! wdsmpc's active-set QP solvers (the primal method and the dual one) against exact
+//! hand-solved QPs, against Clarabel (the reference backend) on random SQP subproblems of every
+//! strategy, from feasible points and from points that violate hard rows, and in closed loop
+//! against the dense interior-point method.
 
 mod common;
 
@@ -9,16 +10,14 @@ use wdsmpc::linalg::Mat;
 use wdsmpc::ocp::{Convexification, GroupMember, OcpInstance, OcpStructure, RowGroup, RowGroups};
 use wdsmpc::solver::active_set::ActiveSetQp;
 use wdsmpc::solver::dense_ipm::DenseIpm;
+use wdsmpc::solver::dual_active_set::{DualActiveSet, DualFailure};
 use wdsmpc::solver::qp::{ClarabelQp, Constraints, QpOutcome, QpSolver, QpStatus};
 use wdsmpc::solver::{QpBackend, QpFormulation, QpSettings};
 use wdsmpc::{Problem, Strategy};
 
-/// `min ½‖z‖² − 2 z₁ − 2 z₂ + ξ² + ξ` s.t. `z₁ ≤ 0.5`, `z₁ + z₂ − ξ ≤ 1`, `ξ ≥ 0`, in the step
-/// form at the point `(z₁, z₂, ξ) = (z1_now, 0, 0)`. By hand: `z = (0.5, 2/3)`, `ξ = 1/6` (the
-/// band is exceeded), multipliers `(1/6, 4/3, 0)`: stationarity in `z₂` gives
-/// `z₂ − 2 + y₁ = 0` with `y₁ = 2ξ + 1`, and `ξ = z₁ + z₂ − 1`.
-fn hand_qp(z1_now: f64) -> (ActiveSetQp, Mat, Vec<f64>, Vec<f64>, Vec<f64>) {
-    let rows = RowGroups {
+/// The rows of [`hand_qp`].
+fn hand_qp_rows() -> RowGroups {
+    RowGroups {
         n_rows: 3,
         groups: vec![
             RowGroup {
@@ -39,7 +38,15 @@ fn hand_qp(z1_now: f64) -> (ActiveSetQp, Mat, Vec<f64>, Vec<f64>, Vec<f64>) {
             },
         ],
         slack_bounds: vec![(2, 0)],
-    };
+    }
+}
+
+/// `min ½‖z‖² − 2 z₁ − 2 z₂ + ξ² + ξ` s.t. `z₁ ≤ 0.5`, `z₁ + z₂ − ξ ≤ 1`, `ξ ≥ 0`, in the step
+/// form at the point `(z₁, z₂, ξ) = (z1_now, 0, 0)`. By hand: `z = (0.5, 2/3)`, `ξ = 1/6` (the
+/// band is exceeded), multipliers `(1/6, 4/3, 0)`: stationarity in `z₂` gives
+/// `z₂ − 2 + y₁ = 0` with `y₁ = 2ξ + 1`, and `ξ = z₁ + z₂ − 1`.
+fn hand_qp(z1_now: f64) -> (ActiveSetQp, Mat, Vec<f64>, Vec<f64>, Vec<f64>) {
+    let rows = hand_qp_rows();
     let constraints = Constraints::from_rows(
         3,
         &[
@@ -83,6 +90,47 @@ fn the_hand_solved_qp_from_a_point_violating_a_hard_row() {
 }
 
 #[test]
+fn the_dual_method_solves_the_hand_qp_from_either_point() {
+    // The dual method needs no feasible point: the same solution from both.
+    for z1_now in [0.0, 1.0] {
+        let (_, h, h_diag, q, b) = hand_qp(z1_now);
+        let rows = hand_qp_rows();
+        let mut dual = DualActiveSet::new(2, 1, &rows).unwrap();
+        let out = dual
+            .solve(&wdsmpc::linalg::cholesky(&h).unwrap(), &h_diag, &q, &b)
+            .unwrap();
+        assert_close("x", &out.x, &[0.5 - z1_now, 2.0 / 3.0, 1.0 / 6.0]);
+        assert_close("y", &out.y, &[1.0 / 6.0, 4.0 / 3.0, 0.0]);
+    }
+}
+
+#[test]
+fn the_dual_method_reports_an_infeasible_qp() {
+    // z₁ ≤ 0.5 and −z₁ ≤ −1: the second row cannot join once the first holds, and the first
+    // cannot leave (its multiplier would turn negative).
+    let rows = two_conflicting_rows();
+    let mut dual = DualActiveSet::new(1, 0, &rows).unwrap();
+    let l = Mat::identity(1);
+    assert_eq!(
+        dual.solve(&l, &[], &[0.0], &[0.5, -1.0]).unwrap_err(),
+        DualFailure::Infeasible
+    );
+    // Without the conflict (−z₁ ≤ −0.25), the solution z₁ = 0.25 with multiplier 0.25 on it.
+    let out = dual.solve(&l, &[], &[0.0], &[0.5, -0.25]).unwrap();
+    assert_close("x", &out.x, &[0.25]);
+    assert_close("y", &out.y, &[0.0, 0.25]);
+    // A slack Hessian that is not positive: refused.
+    let rows = hand_qp_rows();
+    let mut dual = DualActiveSet::new(2, 1, &rows).unwrap();
+    let (_, h, _, q, b) = hand_qp(0.0);
+    assert_eq!(
+        dual.solve(&wdsmpc::linalg::cholesky(&h).unwrap(), &[0.0], &q, &b)
+            .unwrap_err(),
+        DualFailure::NotPositiveDefinite
+    );
+}
+
+#[test]
 fn a_given_factor_of_the_hessian_serves_the_next_solve_only() {
     // The hand QP with a smaller linear term: its minimiser z = (0.2, 0.2) leaves every row
     // inactive, so the solution is −K⁻¹ q with the first K factored.
@@ -105,10 +153,9 @@ fn a_given_factor_of_the_hessian_serves_the_next_solve_only() {
     assert_eq!(solver.solve(&h, &h_diag, &q, &b).x, own.x);
 }
 
-#[test]
-fn an_infeasible_qp_is_handed_to_the_interior_point_method() {
-    // z₁ ≤ 0.5 and −z₁ ≤ −1 together: no solution; the elastic row stays violated.
-    let rows = RowGroups {
+/// `z₁ ≤ b₀` and `−z₁ ≤ b₁`, one group.
+fn two_conflicting_rows() -> RowGroups {
+    RowGroups {
         n_rows: 2,
         groups: vec![RowGroup {
             a: vec![(0, 1.0)],
@@ -126,7 +173,13 @@ fn an_infeasible_qp_is_handed_to_the_interior_point_method() {
             ],
         }],
         slack_bounds: vec![],
-    };
+    }
+}
+
+#[test]
+fn an_infeasible_qp_is_handed_to_the_interior_point_method() {
+    // z₁ ≤ 0.5 and −z₁ ≤ −1 together: no solution; the elastic row stays violated.
+    let rows = two_conflicting_rows();
     let constraints = Constraints::from_rows(1, &[vec![(0, 1.0)], vec![(0, -1.0)]]);
     let mut solver = ActiveSetQp::new(1, 0, rows, constraints, QpSettings::default()).unwrap();
     let h = Mat::identity(1);
@@ -277,6 +330,13 @@ proptest! {
             return Ok(());
         }
         check_against_clarabel(s, &first, &out).map_err(|e| label("first QP", e))?;
+        // The dual method needs no feasible point: from the hold start itself, always right.
+        let mut dual = DualActiveSet::new(s.n_z, n_xi, &s.row_groups()).unwrap();
+        let l_first = wdsmpc::linalg::cholesky(&first.0).expect("convex QP");
+        let by_dual = dual
+            .solve(&l_first, &first.1, &first.2, &first.3)
+            .map_err(|e| TestCaseError::fail(format!("dual method: {e:?}")))?;
+        check_against_clarabel(s, &first, &by_dual).map_err(|e| label("dual, first QP", e))?;
         // With its Hessian's factor given, as the SQP gives the convexification's: the same
         // solution, to the bit.
         let mut factored = new_solver();
@@ -304,6 +364,11 @@ proptest! {
             .map_err(|e| TestCaseError::fail(format!("{e:?}")))?;
         prop_assert!(!elastic, "the point a QP led to is feasible");
         check_against_clarabel(s, &second, &out).map_err(|e| label("second QP", e))?;
+        let l_second = wdsmpc::linalg::cholesky(&second.0).expect("convex QP");
+        let by_dual = dual
+            .solve(&l_second, &second.1, &second.2, &second.3)
+            .map_err(|e| TestCaseError::fail(format!("dual method: {e:?}")))?;
+        check_against_clarabel(s, &second, &by_dual).map_err(|e| label("dual, second QP", e))?;
     }
 }
 

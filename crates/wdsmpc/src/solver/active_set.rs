@@ -26,7 +26,11 @@
 //! of the problem (an exact penalty), starting `On`; once the method ends with every such row
 //! `Off` or `Kink`, the solution is that of the QP itself. With more than [`ELASTIC_LIMIT`]
 //! violated rows the method begins at a feasible point the caller knows instead
-//! ([`QpSolver::solve_near`]: another start's point).
+//! ([`QpSolver::solve_near`]: another start's point). Where there is none, or it too violates
+//! more, the dual active-set method ([`super::dual_active_set`]) solves the QP: it needs no
+//! feasible point, and costs about a quarter of the interior point on the reference network's
+//! blocked QPs. Only where it fails (`H` not positive definite, or an infeasible QP) does the
+//! interior point take such a QP.
 //!
 //! The QP goes to the interior-point method instead when a violated hard row is still violated
 //! at the end (the QP may be infeasible, or `M` too small), a slope `c` is negative (then a slack
@@ -36,6 +40,7 @@
 use std::cell::RefCell;
 
 use super::dense_ipm::{slack_rows, DenseIpm, SlackRows};
+use super::dual_active_set::DualActiveSet;
 use super::qp::{Constraints, QpOutcome, QpSolver, QpStatus};
 use super::settings::QpSettings;
 use crate::linalg::{self, Mat};
@@ -112,8 +117,10 @@ pub struct ActiveSetStats {
     /// By the active-set method, from a current point that violated some hard rows (made
     /// elastic, or the method began at the given feasible point instead).
     pub from_infeasible_point: usize,
-    /// By the interior-point method, because the current point violated more hard rows than
-    /// the elastic limit.
+    /// By the dual active-set method ([`super::dual_active_set`]), because the current point
+    /// (and the given one, if any) violated more hard rows than the elastic limit.
+    pub by_dual_method: usize,
+    /// By the interior-point method, for the same reason, where the dual method failed.
     pub far_from_feasible: usize,
     /// By the interior-point method for another reason (see [`Handover`]).
     pub handed_over: usize,
@@ -152,6 +159,8 @@ pub struct ActiveSetQp {
     norm1: Vec<f64>,
     /// The first column of `a_g` per group (`L⁻¹ a_g` is zero before it).
     first_column: Vec<usize>,
+    /// For QPs far from feasible.
+    dual: DualActiveSet,
     fallback: DenseIpm,
     stats: ActiveSetStats,
     /// Most hard rows the current point may violate for the method to start there.
@@ -206,6 +215,7 @@ impl ActiveSetQp {
             .iter()
             .map(|g| g.a.iter().map(|&(c, _)| c).min().unwrap_or(n_z))
             .collect();
+        let dual = DualActiveSet::new(n_z, n_xi, &rows)?;
         let fallback = DenseIpm::new(n_z, n_xi, rows.clone(), constraints, settings)?;
         Ok(ActiveSetQp {
             n_z,
@@ -215,6 +225,7 @@ impl ActiveSetQp {
             hard,
             norm1,
             first_column,
+            dual,
             fallback,
             stats: ActiveSetStats::default(),
             elastic_limit: ELASTIC_LIMIT,
@@ -311,26 +322,50 @@ impl QpSolver for ActiveSetQp {
             from_hint = true;
             result = self.run(h_dense, h_diag, q, b, None, Some(x0));
         }
-        self.factor_given = false;
-        match result {
+        let out = match result {
             Ok((out, elastic, working)) => {
                 self.previous = Some(working);
                 self.stats.solved += 1;
                 self.stats.from_infeasible_point += usize::from(elastic || from_hint);
                 out
             }
-            Err(reason) => {
-                let mut out = self.fallback.solve(h_dense, h_diag, q, b);
-                if reason == Handover::TooManyViolations {
-                    self.stats.far_from_feasible += 1;
-                } else {
-                    // Counted as a rescue in the SQP's report: the method itself failed.
-                    self.stats.handed_over += 1;
-                    out.rescued = true;
+            Err(Handover::TooManyViolations) => match self.solve_dual(h_dense, h_diag, q, b) {
+                Some(out) => {
+                    self.stats.by_dual_method += 1;
+                    out
                 }
+                None => {
+                    self.stats.far_from_feasible += 1;
+                    self.fallback.solve(h_dense, h_diag, q, b)
+                }
+            },
+            Err(_) => {
+                // Counted as a rescue in the SQP's report: the method itself failed.
+                self.stats.handed_over += 1;
+                let mut out = self.fallback.solve(h_dense, h_diag, q, b);
+                out.rescued = true;
                 out
             }
+        };
+        self.factor_given = false;
+        out
+    }
+}
+
+impl ActiveSetQp {
+    /// The dual method on a QP whose current point is far from feasible, with the given factor
+    /// of `h_dense` or its own; `None` when it fails (the interior point then takes the QP).
+    fn solve_dual(
+        &mut self,
+        h_dense: &Mat,
+        h_diag: &[f64],
+        q: &[f64],
+        b: &[f64],
+    ) -> Option<QpOutcome> {
+        if !self.factor_given && !linalg::cholesky_to(h_dense, &mut self.given_factor) {
+            return None;
         }
+        self.dual.solve(&self.given_factor, h_diag, q, b).ok()
     }
 }
 

@@ -7,6 +7,7 @@
 
 pub mod active_set;
 pub mod dense_ipm;
+pub mod dual_active_set;
 pub mod info;
 pub mod interior_point;
 pub mod qp;

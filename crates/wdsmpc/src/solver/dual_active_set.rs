@@ -1,0 +1,472 @@
+//! A dual active-set method (Goldfarb and Idnani, 1983) for the condensed QP, for the QPs whose
+//! current point violates many hard rows (a start's first QP: the hold start often drains a
+//! tank, and a blocked warm start may leave level bounds violated over several steps).
+//!
+//! The QP and its rows are those of [`super::dense_ipm`]: `min ½ xᵀHx + qᵀx s.t. A x ≤ b`,
+//! `x = [z; ξ]`, `H = blockdiag(H_z, diag(h_ξ))` positive definite. The method starts at the
+//! unconstrained minimiser `−H⁻¹q` and adds one violated row at a time, keeping the
+//! multipliers of its working set nonnegative (it drops a row whose multiplier would turn
+//! negative). It needs no feasible point, and each row added costs `O(n²)`: the primal method
+//! ([`super::active_set`]) would need a feasible start, and the interior point some 15
+//! factorisations of `K`. It ends at the QP's solution, exact up to rounding, or reports that
+//! the QP has no feasible point.
+//!
+//! It keeps `J = L⁻ᵀ Q` and the upper triangular `R` of `L⁻¹ N = Q [R; 0]`, where `H = L Lᵀ`
+//! and `N` holds the working rows' normals: the first `q` columns of `J` span the working
+//! rows' image, the others their null space in the `H` metric. Rows join with Givens rotations
+//! of `J`'s free columns and leave with rotations that restore `R`'s triangle.
+//!
+//! Internally the variables are ordered `[ξ; z]`: at `−H⁻¹q` every slack with a positive
+//! penalty slope sits below zero, and its bound row, the first rows to join, then each join
+//! without a rotation (its normal meets one free column of `J`).
+
+use super::dense_ipm::slack_rows;
+use super::qp::{QpOutcome, QpStatus};
+use crate::linalg::{self, Mat};
+use crate::ocp::RowGroups;
+
+/// A row of `A`, as the method reads it.
+#[derive(Clone, Copy, Debug)]
+enum Row {
+    /// `sign · a_groupᵀ z − ξ_slack ≤ b` (no `ξ` term without a slack).
+    Group {
+        group: usize,
+        sign: f64,
+        slack: Option<usize>,
+    },
+    /// `−ξ_slack ≤ b`.
+    SlackBound { slack: usize },
+}
+
+/// Why the method gave up on a QP.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DualFailure {
+    /// `H` is not positive definite (`H_z` has no Cholesky factor, or some `h_ξ ≤ 0`).
+    NotPositiveDefinite,
+    /// A violated row cannot be met: its normal lies in the span of working rows that cannot
+    /// leave. The QP has no feasible point (up to the method's tolerances).
+    Infeasible,
+    /// No solution within the iteration limit.
+    IterationLimit,
+}
+
+/// Rows are violated when `a_rᵀx − b_r` exceeds this (the primal method's tolerance).
+const FEASIBILITY_TOLERANCE: f64 = 1e-9;
+
+/// A row joins with a full step only when its normal's part in the free columns of `J` exceeds
+/// this fraction of the whole (otherwise it depends on the working rows).
+const DEPENDENCE_TOLERANCE: f64 = 1e-10;
+
+/// The method's point, working set and per-iteration vectors during one solve.
+struct State {
+    /// The point, in the method's order `[ξ; z]`.
+    x: Vec<f64>,
+    /// The working rows in the order of `R`'s columns, and their multipliers.
+    active: Vec<usize>,
+    in_active: Vec<bool>,
+    u: Vec<f64>,
+    /// `Jᵀ n_p`, the primal direction and the dual one.
+    d: Vec<f64>,
+    step: Vec<f64>,
+    dual_step: Vec<f64>,
+    iterations: u32,
+    limit: usize,
+}
+
+pub struct DualActiveSet {
+    n_z: usize,
+    n_xi: usize,
+    rows: Vec<Row>,
+    /// Nonzeros `(column in z, value)` of each group's vector.
+    groups: Vec<Vec<(usize, f64)>>,
+    /// `‖a_r‖₂` per row, to rank violations.
+    norms: Vec<f64>,
+    /// The bound row of each slack.
+    slack_bound_rows: Vec<usize>,
+    /// `J` (`n × n`, column-major) and `R` (column-major, upper triangle of `n × n`).
+    j: Vec<f64>,
+    r: Vec<f64>,
+}
+
+impl DualActiveSet {
+    /// A solver for QPs with `n_z` dense variables, `n_xi` slacks and rows `rows`. Fails when a
+    /// row is neither a group row nor a slack bound, or a slack is not in exactly one group row
+    /// and one bound row.
+    pub fn new(n_z: usize, n_xi: usize, rows: &RowGroups) -> Result<Self, String> {
+        slack_rows(rows, n_xi)?;
+        let mut kinds: Vec<Option<Row>> = vec![None; rows.n_rows];
+        for (g, group) in rows.groups.iter().enumerate() {
+            for m in &group.members {
+                kinds[m.row] = Some(Row::Group {
+                    group: g,
+                    sign: m.sign,
+                    slack: m.slack,
+                });
+            }
+        }
+        for &(row, slack) in &rows.slack_bounds {
+            kinds[row] = Some(Row::SlackBound { slack });
+        }
+        let rows_read: Vec<Row> = kinds
+            .into_iter()
+            .enumerate()
+            .map(|(r, k)| k.ok_or_else(|| format!("row {r} is in no group and bounds no slack")))
+            .collect::<Result<_, _>>()?;
+        let groups: Vec<Vec<(usize, f64)>> = rows.groups.iter().map(|g| g.a.clone()).collect();
+        let norms = rows_read
+            .iter()
+            .map(|row| match *row {
+                Row::Group { group, slack, .. } => {
+                    let a2: f64 = groups[group].iter().map(|(_, v)| v * v).sum();
+                    (a2 + if slack.is_some() { 1.0 } else { 0.0 }).sqrt()
+                }
+                Row::SlackBound { .. } => 1.0,
+            })
+            .collect();
+        let mut slack_bound_rows = vec![0; n_xi];
+        for &(row, slack) in &rows.slack_bounds {
+            slack_bound_rows[slack] = row;
+        }
+        Ok(DualActiveSet {
+            n_z,
+            n_xi,
+            rows: rows_read,
+            groups,
+            norms,
+            slack_bound_rows,
+            j: Vec::new(),
+            r: Vec::new(),
+        })
+    }
+
+    /// The nonzeros of row `r`'s normal `a_r`, in the method's order `[ξ; z]`, passed to `f`.
+    fn for_each_entry(&self, r: usize, mut f: impl FnMut(usize, f64)) {
+        match self.rows[r] {
+            Row::Group { group, sign, slack } => {
+                for &(c, v) in &self.groups[group] {
+                    f(self.n_xi + c, sign * v);
+                }
+                if let Some(k) = slack {
+                    f(k, -1.0);
+                }
+            }
+            Row::SlackBound { slack } => f(slack, -1.0),
+        }
+    }
+
+    /// `a_rᵀ x` (`x` in the method's order).
+    fn row_value(&self, r: usize, x: &[f64]) -> f64 {
+        let mut s = 0.0;
+        self.for_each_entry(r, |i, v| s += v * x[i]);
+        s
+    }
+
+    /// Solves the QP, given the Cholesky factor `l_z` of `H_z`. The outcome's multipliers are
+    /// those of the working rows at the end (zero elsewhere).
+    pub fn solve(
+        &mut self,
+        l_z: &Mat,
+        h_diag: &[f64],
+        q: &[f64],
+        b: &[f64],
+    ) -> Result<QpOutcome, DualFailure> {
+        let (n_z, n_xi) = (self.n_z, self.n_xi);
+        let n = n_z + n_xi;
+        if h_diag.iter().any(|&h| h <= 0.0 || !h.is_finite()) {
+            return Err(DualFailure::NotPositiveDefinite);
+        }
+        self.start_factors(l_z, h_diag)?;
+        // `−H⁻¹ q = −J Jᵀ q`, with `q` in the method's order.
+        let q_m: Vec<f64> = q[n_z..].iter().chain(&q[..n_z]).copied().collect();
+        let mut st = State {
+            x: vec![0.0; n],
+            active: Vec::new(),
+            in_active: vec![false; self.rows.len()],
+            u: Vec::new(),
+            d: vec![0.0; n],
+            step: vec![0.0; n],
+            dual_step: Vec::new(),
+            iterations: 0,
+            limit: 3 * (self.rows.len() + n) + 50,
+        };
+        for col in 0..n {
+            let w = linalg::dot(self.col(col), &q_m);
+            linalg::axpy(-w, self.col(col), &mut st.x);
+        }
+        // The slack bounds violated at the start join first, in slack order: each meets one
+        // free column of `J` (its slack's), so it joins without rotation and moves its slack
+        // alone.
+        for (k, &h) in h_diag.iter().enumerate() {
+            let r = self.slack_bound_rows[k];
+            if -st.x[k] - b[r] > FEASIBILITY_TOLERANCE {
+                self.join_slack_bound(k, h, b[r], &mut st);
+            }
+        }
+        let mut group_values = vec![0.0; self.groups.len()];
+        while let Some(p) = self.most_violated(&st, b, &mut group_values) {
+            self.meet(p, b, &mut st)?;
+        }
+        let mut x = st.x[n_xi..].to_vec();
+        x.extend_from_slice(&st.x[..n_xi]);
+        let mut y = vec![0.0; self.rows.len()];
+        for (&r, &ur) in st.active.iter().zip(&st.u) {
+            y[r] = ur.max(0.0);
+        }
+        Ok(QpOutcome {
+            status: QpStatus::Solved,
+            x,
+            y,
+            iterations: st.iterations,
+            rescued: false,
+        })
+    }
+
+    /// The bound row of slack `k` (Hessian `h`, right-hand side `b_k`) joins, before any other
+    /// row: `ξ_k`'s column of `J` is `e_k / √h`, still at position `k` (the joins before it
+    /// swapped only columns below `k`), and the working rows' normals do not meet it. So the
+    /// general step (see [`Self::meet`]) reduces to: swap that column to the next working
+    /// position, set `ξ_k = −b_k` (the row holds), with multiplier `h (−ξ_k − b_k)` at the old
+    /// `ξ_k`, and `R`'s new diagonal entry `1 / √h`.
+    fn join_slack_bound(&mut self, k: usize, h: f64, b_k: f64, st: &mut State) {
+        let n = self.n_z + self.n_xi;
+        let position = st.active.len();
+        if position != k {
+            self.swap_columns(k, position);
+        }
+        self.r[position * n + position] = 1.0 / h.sqrt();
+        let multiplier = h * (-st.x[k] - b_k);
+        st.x[k] = -b_k;
+        let row = self.slack_bound_rows[k];
+        st.active.push(row);
+        st.in_active[row] = true;
+        st.u.push(multiplier);
+        st.iterations += 1;
+    }
+
+    /// The row most violated at the current point relative to its norm, if any.
+    fn most_violated(&self, st: &State, b: &[f64], group_values: &mut [f64]) -> Option<usize> {
+        let (x_xi, x_z) = st.x.split_at(self.n_xi);
+        for (t, a) in group_values.iter_mut().zip(&self.groups) {
+            *t = a.iter().map(|&(c, v)| v * x_z[c]).sum();
+        }
+        let mut chosen: Option<(usize, f64)> = None;
+        for (r, row) in self.rows.iter().enumerate() {
+            if st.in_active[r] {
+                continue;
+            }
+            let value = match *row {
+                Row::Group { group, sign, slack } => {
+                    sign * group_values[group] - slack.map_or(0.0, |k| x_xi[k])
+                }
+                Row::SlackBound { slack } => -x_xi[slack],
+            };
+            let excess = value - b[r];
+            if excess > FEASIBILITY_TOLERANCE {
+                let scaled = excess / self.norms[r];
+                if chosen.is_none_or(|(_, best)| scaled > best) {
+                    chosen = Some((r, scaled));
+                }
+            }
+        }
+        chosen.map(|(r, _)| r)
+    }
+
+    /// Steps until the violated row `p` holds and joins the working set, dropping working rows
+    /// whose multipliers reach zero on the way.
+    fn meet(&mut self, p: usize, b: &[f64], st: &mut State) -> Result<(), DualFailure> {
+        let mut u_p = 0.0;
+        loop {
+            st.iterations += 1;
+            if st.iterations as usize > st.limit {
+                return Err(DualFailure::IterationLimit);
+            }
+            let k = st.active.len();
+            // d = Jᵀ n_p with the GI normal n_p = −a_p.
+            self.normal_image(p, &mut st.d);
+            // Primal direction J₂ d₂ (free columns) and dual direction R⁻¹ d₁.
+            st.step.iter_mut().for_each(|v| *v = 0.0);
+            let mut free_norm2 = 0.0;
+            for (col, &dc) in st.d.iter().enumerate().skip(k) {
+                if dc != 0.0 {
+                    free_norm2 += dc * dc;
+                    linalg::axpy(dc, self.col(col), &mut st.step);
+                }
+            }
+            self.r_solve(&st.d[..k], &mut st.dual_step);
+            let d_norm2 = free_norm2 + linalg::dot(&st.d[..k], &st.d[..k]);
+            let dependent = free_norm2 <= DEPENDENCE_TOLERANCE * DEPENDENCE_TOLERANCE * d_norm2;
+            // Longest dual step keeping the multipliers nonnegative.
+            let r_scale = linalg::norm_inf(&st.dual_step);
+            let mut partial: Option<(usize, f64)> = None;
+            for (i, (&ui, &ri)) in st.u.iter().zip(&st.dual_step).enumerate() {
+                if ri > 1e-14 * r_scale {
+                    let t = ui / ri;
+                    if partial.is_none_or(|(_, best)| t < best) {
+                        partial = Some((i, t));
+                    }
+                }
+            }
+            // Full step onto the row: n_pᵀ(x + t z) = −b_p, and n_pᵀz = ‖d₂‖².
+            let full = (!dependent).then(|| (self.row_value(p, &st.x) - b[p]) / free_norm2);
+            let (t, leaving) = match (partial, full) {
+                (None, None) => return Err(DualFailure::Infeasible),
+                (Some((i, t)), full) if full.is_none_or(|f| t < f) => (t, Some(i)),
+                (_, Some(t)) => (t, None),
+                (Some(_), None) => unreachable!("a partial step without a full one is taken above"),
+            };
+            if full.is_some() {
+                linalg::axpy(t, &st.step, &mut st.x);
+            }
+            st.u.iter_mut()
+                .zip(&st.dual_step)
+                .for_each(|(ui, ri)| *ui -= t * ri);
+            u_p += t;
+            match leaving {
+                Some(i) => {
+                    self.drop_row(i, k);
+                    let row = st.active.remove(i);
+                    st.in_active[row] = false;
+                    st.u.remove(i);
+                }
+                None => {
+                    self.add_row(&mut st.d, k);
+                    st.active.push(p);
+                    st.in_active[p] = true;
+                    st.u.push(u_p);
+                    return Ok(());
+                }
+            }
+        }
+    }
+
+    /// Column `col` of `J`.
+    fn col(&self, col: usize) -> &[f64] {
+        let n = self.n_z + self.n_xi;
+        &self.j[col * n..(col + 1) * n]
+    }
+
+    /// `J = L⁻ᵀ` for `L = blockdiag(diag(√h_ξ), L_z)` (the method's order), and `R` empty.
+    fn start_factors(&mut self, l_z: &Mat, h_diag: &[f64]) -> Result<(), DualFailure> {
+        let (n_z, n_xi) = (self.n_z, self.n_xi);
+        let n = n_z + n_xi;
+        if (0..n_z).any(|i| l_z[(i, i)] <= 0.0 || !l_z[(i, i)].is_finite()) {
+            return Err(DualFailure::NotPositiveDefinite);
+        }
+        self.j.clear();
+        self.j.resize(n * n, 0.0);
+        self.r.clear();
+        self.r.resize(n * n, 0.0);
+        for (k, &h) in h_diag.iter().enumerate() {
+            self.j[k * n + k] = 1.0 / h.sqrt();
+        }
+        // Column c of L_z⁻ᵀ solves L_zᵀ v = e_c: v is zero below c.
+        for c in 0..n_z {
+            let col = &mut self.j[(n_xi + c) * n + n_xi..(n_xi + c + 1) * n];
+            col[c] = 1.0 / l_z[(c, c)];
+            for i in (0..c).rev() {
+                let s: f64 = (i + 1..=c).map(|k| l_z[(k, i)] * col[k]).sum();
+                col[i] = -s / l_z[(i, i)];
+            }
+        }
+        Ok(())
+    }
+
+    /// `d = Jᵀ n_p` for the GI normal `n_p = −a_p`.
+    fn normal_image(&self, p: usize, d: &mut [f64]) {
+        let n = self.n_z + self.n_xi;
+        for (col, dc) in d.iter_mut().enumerate() {
+            let c = &self.j[col * n..(col + 1) * n];
+            let mut s = 0.0;
+            self.for_each_entry(p, |i, v| s -= v * c[i]);
+            *dc = s;
+        }
+    }
+
+    /// `out = R⁻¹ rhs` for the leading `rhs.len()` columns of `R`, by columns from the last:
+    /// a zero entry skips its column (the slack bounds' columns of `R` meet few rows).
+    fn r_solve(&self, rhs: &[f64], out: &mut Vec<f64>) {
+        let n = self.n_z + self.n_xi;
+        out.clear();
+        out.extend_from_slice(rhs);
+        for c in (0..rhs.len()).rev() {
+            if out[c] == 0.0 {
+                continue;
+            }
+            let column = &self.r[c * n..c * n + c + 1];
+            out[c] /= column[c];
+            let oc = out[c];
+            for (o, &rc) in out[..c].iter_mut().zip(&column[..c]) {
+                *o -= rc * oc;
+            }
+        }
+    }
+
+    /// Row `p` joins as working row `k` (`d = Jᵀ n_p`): rotations of `J`'s free columns leave
+    /// one nonzero in `d[k..]`, at `k`, and `d[..=k]` becomes `R`'s column `k`.
+    fn add_row(&mut self, d: &mut [f64], k: usize) {
+        let n = self.n_z + self.n_xi;
+        let nonzeros: Vec<usize> = (k..n).filter(|&i| d[i] != 0.0).collect();
+        if let [only] = nonzeros[..] {
+            // One nonzero: a swap of two columns suffices.
+            if only != k {
+                self.swap_columns(only, k);
+                d.swap(only, k);
+            }
+        } else {
+            for i in (k + 1..n).rev() {
+                if d[i] == 0.0 {
+                    continue;
+                }
+                let h = d[i - 1].hypot(d[i]);
+                let (c, s) = (d[i - 1] / h, d[i] / h);
+                self.rotate_columns(i - 1, i, c, s);
+                d[i - 1] = h;
+                d[i] = 0.0;
+            }
+        }
+        self.r[k * n..k * n + k + 1].copy_from_slice(&d[..=k]);
+    }
+
+    /// Working row `i` of `k` leaves: its column of `R` goes, and rotations of `R`'s rows
+    /// (and of `J`'s columns alike) restore the triangle.
+    fn drop_row(&mut self, i: usize, k: usize) {
+        let n = self.n_z + self.n_xi;
+        for c in i..k - 1 {
+            let (left, right) = self.r.split_at_mut((c + 1) * n);
+            left[c * n..c * n + c + 2].copy_from_slice(&right[..c + 2]);
+        }
+        for c in i..k - 1 {
+            // Column c now reaches row c + 1.
+            let (a, b) = (self.r[c * n + c], self.r[c * n + c + 1]);
+            let h = a.hypot(b);
+            let (cs, sn) = (a / h, b / h);
+            for col in c..k - 1 {
+                let (x, y) = (self.r[col * n + c], self.r[col * n + c + 1]);
+                self.r[col * n + c] = cs * x + sn * y;
+                self.r[col * n + c + 1] = -sn * x + cs * y;
+            }
+            self.r[c * n + c + 1] = 0.0;
+            self.rotate_columns(c, c + 1, cs, sn);
+        }
+    }
+
+    /// Columns `a`, `b` of `J` become `c J_a + s J_b` and `−s J_a + c J_b`.
+    fn rotate_columns(&mut self, a: usize, b: usize, c: f64, s: f64) {
+        let n = self.n_z + self.n_xi;
+        let (lo, hi) = self.j.split_at_mut(b * n);
+        let col_a = &mut lo[a * n..(a + 1) * n];
+        let col_b = &mut hi[..n];
+        for (x, y) in col_a.iter_mut().zip(col_b.iter_mut()) {
+            let (xa, yb) = (*x, *y);
+            *x = c * xa + s * yb;
+            *y = -s * xa + c * yb;
+        }
+    }
+
+    fn swap_columns(&mut self, a: usize, b: usize) {
+        let n = self.n_z + self.n_xi;
+        let (lo, hi) = (a.min(b), a.max(b));
+        let (left, right) = self.j.split_at_mut(hi * n);
+        left[lo * n..(lo + 1) * n].swap_with_slice(&mut right[..n]);
+    }
+}
