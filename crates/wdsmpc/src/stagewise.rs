@@ -721,7 +721,7 @@ impl SqpProblem for StagewiseSqp<'_> {
     }
     /// The QP in `x` itself, `min ½ xᵀBx + (g − B x_k)ᵀx s.t. the rows`, as Clarabel takes it
     /// best; returns the step `x − x_k`.
-    fn qp_step(&mut self, x: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome {
+    fn qp_step(&mut self, x: &[f64], _: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome {
         let (s, inst) = (self.s, self.inst);
         inst.fill_hessian(s, x, settings.hessian_regularization, None, self.ws);
         let bx = upper_symmetric_mul(&s.p_colptr, &s.p_rowval, &self.ws.p_values, x);

@@ -62,18 +62,19 @@ fn compare_qp_sequence(
             ws: &mut reference,
         }
         .gradient(&x);
+        let ax = s.constraints.mul(&x);
         let want = StagewiseSqp {
             s,
             inst: &inst,
             ws: &mut reference,
         }
-        .qp_step(&x, &g, &settings);
+        .qp_step(&x, &ax, &g, &settings);
         let got = StagewiseSqp {
             s,
             inst: &inst,
             ws: &mut guessing,
         }
-        .qp_step(&x, &g, &settings);
+        .qp_step(&x, &ax, &g, &settings);
         assert!(want.status.is_solved() && got.status.is_solved(), "{tag}");
         // Both meet the QP's KKT conditions to 1e-9, the working set's with exact
         // complementarity. The Hessian is nearly singular along some flows (regularisation

@@ -703,7 +703,7 @@ mod tests {
         fn gradient(&self, x: &[f64]) -> Vec<f64> {
             vec![2.0 * (x[0] - 3.0), 2.0 * (x[1] - 3.0)]
         }
-        fn qp_step(&mut self, _: &[f64], _: &[f64], _: &SqpSettings) -> QpOutcome {
+        fn qp_step(&mut self, _: &[f64], _: &[f64], _: &[f64], _: &SqpSettings) -> QpOutcome {
             unreachable!("the interior-point method solves no QP")
         }
     }

@@ -42,16 +42,30 @@ pub trait SqpProblem {
     }
     /// The ℓ1 constraint violation of the merit function.
     fn violation_l1(&self, x: &[f64]) -> f64 {
-        let (a, b, n_eq) = self.rows();
-        a.violation_l1(x, b, n_eq)
+        self.violation_l1_of(&self.row_values(x))
+    }
+    /// `A x`: the iteration computes it once per point and passes it on (the `_of` methods).
+    fn row_values(&self, x: &[f64]) -> Vec<f64> {
+        self.rows().0.mul(x)
+    }
+    /// [`Self::violation_l1`] from the row values `ax = A x`.
+    fn violation_l1_of(&self, ax: &[f64]) -> f64 {
+        let (_, b, n_eq) = self.rows();
+        let r: Vec<f64> = ax.iter().zip(b).map(|(ax, b)| ax - b).collect();
+        let eq: f64 = r[..n_eq].iter().map(|v| v.abs()).sum();
+        eq + r[n_eq..].iter().map(|v| v.max(0.0)).sum::<f64>()
     }
     fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals {
         self.kkt_residuals_at(x, &self.gradient(x), y)
     }
     /// [`Self::kkt_residuals`] with the gradient `g` at `x` already at hand.
     fn kkt_residuals_at(&self, x: &[f64], g: &[f64], y: &[f64]) -> KktResiduals {
+        self.kkt_residuals_of(&self.row_values(x), g, y)
+    }
+    /// [`Self::kkt_residuals_at`] from the row values `ax = A x`.
+    fn kkt_residuals_of(&self, ax: &[f64], g: &[f64], y: &[f64]) -> KktResiduals {
         let (a, b, n_eq) = self.rows();
-        let r = a.residuals(x, b);
+        let r: Vec<f64> = ax.iter().zip(b).map(|(ax, b)| ax - b).collect();
         KktResiduals::of(g, &a.tmul(y), &r, y, n_eq, b)
     }
     /// The largest step `α ≥ 1` along `d` from `x` that stays feasible (see [`max_step_of`]).
@@ -69,9 +83,9 @@ pub trait SqpProblem {
     fn extrapolates(&self) -> bool {
         false
     }
-    /// Builds the QP at `x` (gradient `g`) and solves it; the outcome's `x` is the step `d`
-    /// and its `y` the QP's multipliers (one per row).
-    fn qp_step(&mut self, x: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome;
+    /// Builds the QP at `x` (row values `ax = A x`, gradient `g`) and solves it; the outcome's
+    /// `x` is the step `d` and its `y` the QP's multipliers (one per row).
+    fn qp_step(&mut self, x: &[f64], ax: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome;
     /// Called before the first QP of a solve (see [`super::qp::QpSolver::begin`]).
     fn begin(&mut self) {}
 }
@@ -96,7 +110,7 @@ impl SqpProblem for CondensedSqp<'_> {
     fn gradient(&self, x: &[f64]) -> Vec<f64> {
         self.inst.gradient(self.s, x)
     }
-    fn qp_step(&mut self, w: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome {
+    fn qp_step(&mut self, w: &[f64], aw: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome {
         let (s, inst) = (self.s, self.inst);
         let h_diag = inst.convexified_hessian(
             s,
@@ -106,7 +120,7 @@ impl SqpProblem for CondensedSqp<'_> {
             &mut self.ws.h_dense,
             &mut self.ws.convexification,
         );
-        let (q, b) = qp_data(s, inst, w, g, &h_diag, self.ws);
+        let (q, b) = qp_data(s, inst, w, aw, g, &h_diag, self.ws);
         let hint = self.ws.feasible_hint.take().filter(|_| self.ws.step_form);
         let x0: Option<Vec<f64>> = hint.map(|h| h.iter().zip(w).map(|(h, w)| h - w).collect());
         let ws = &mut *self.ws;
@@ -139,12 +153,13 @@ pub fn solve_from(
     // The gradient at `w`, and its objective and ℓ1 violation when the line search that
     // accepted it computed them: each is needed again by the next iteration.
     let mut g = p.gradient(&w);
+    let mut aw = p.row_values(&w);
     let mut at_w: Option<(f64, f64)> = None;
-    let mut kkt = p.kkt_residuals_at(&w, &g, &y);
+    let mut kkt = p.kkt_residuals_of(&aw, &g, &y);
     for _ in 0..settings.max_iterations {
         info.iterations += 1;
         // Linearise, build and solve the QP.
-        let qp = p.qp_step(&w, &g, settings);
+        let qp = p.qp_step(&w, &aw, &g, settings);
         info.qp_iterations += qp.iterations as usize;
         info.qp_rescues += usize::from(qp.rescued);
         match &qp.status {
@@ -163,23 +178,24 @@ pub fn solve_from(
         let d = qp.x;
         // Line search on the ℓ1 merit function.
         mu = mu.max(1.1 * linalg::norm_inf(&qp.y));
-        let (f0, viol) = at_w.unwrap_or_else(|| (p.objective(&w), p.violation_l1(&w)));
+        let (f0, viol) = at_w.unwrap_or_else(|| (p.objective(&w), p.violation_l1_of(&aw)));
         let phi0 = f0 + mu * viol;
         let slope = linalg::dot(&g, &d) - mu * viol;
         let mut alpha = 1.0;
         let mut accepted = None;
         for _ in 0..=settings.max_backtracks {
             let trial: Vec<f64> = w.iter().zip(&d).map(|(w, d)| w + alpha * d).collect();
-            let (f, v) = (p.objective(&trial), p.violation_l1(&trial));
+            let a_trial = p.row_values(&trial);
+            let (f, v) = (p.objective(&trial), p.violation_l1_of(&a_trial));
             let phi = f + mu * v;
             if phi.is_finite() && phi <= phi0 + settings.armijo * alpha * slope.min(0.0) {
-                accepted = Some((trial, phi, Some((f, v))));
+                accepted = Some((trial, Some(a_trial), phi, Some((f, v))));
                 break;
             }
             alpha *= 0.5;
         }
         let extrapolating = settings.extrapolation && p.extrapolates();
-        if let Some((full, phi_full, _)) =
+        if let Some((full, _, phi_full, _)) =
             accepted.as_ref().filter(|_| alpha == 1.0 && extrapolating)
         {
             // A full step that passes the stop test is taken as it is: the QP step is accurate
@@ -189,13 +205,13 @@ pub fn solve_from(
                 extrapolate(p, &w, &d, &g, full, *phi_full, mu).filter(|_| !done)
             {
                 alpha = a;
-                accepted = Some((trial, 0.0, None));
+                accepted = Some((trial, None, 0.0, None));
             }
         }
-        let Some((next, _, known)) = accepted else {
+        let Some((next, a_next, _, known)) = accepted else {
             // A step too short for the merit to tell apart from rounding: the current point is
             // a KKT point of the QP, and the QP's multipliers may already certify it.
-            let kkt_qp = p.kkt_residuals_at(&w, &g, &qp.y);
+            let kkt_qp = p.kkt_residuals_of(&aw, &g, &qp.y);
             if kkt_qp.max() <= settings.kkt_tolerance {
                 kkt = kkt_qp;
                 y.clone_from(&qp.y);
@@ -210,6 +226,7 @@ pub fn solve_from(
             break;
         };
         // Update.
+        aw = a_next.unwrap_or_else(|| p.row_values(&next));
         w = next;
         at_w = known;
         g = p.gradient(&w);
@@ -219,9 +236,9 @@ pub fn solve_from(
         // Test convergence at the new point, with the better of the damped multipliers and
         // the QP's own (after a short step the damped ones lag behind; either is a valid
         // certificate, and `y` serves only this test).
-        kkt = p.kkt_residuals_at(&w, &g, &y);
+        kkt = p.kkt_residuals_of(&aw, &g, &y);
         if alpha < 1.0 && extrapolating {
-            let kkt_qp = p.kkt_residuals_at(&w, &g, &qp.y);
+            let kkt_qp = p.kkt_residuals_of(&aw, &g, &qp.y);
             if kkt_qp.max() < kkt.max() {
                 kkt = kkt_qp;
                 y.clone_from(&qp.y);
@@ -341,13 +358,13 @@ fn qp_data(
     s: &OcpStructure,
     inst: &OcpInstance,
     w: &[f64],
+    aw: &[f64],
     g: &[f64],
     h_diag: &[f64],
     ws: &SqpWorkspace,
 ) -> (Vec<f64>, Vec<f64>) {
     if ws.step_form {
-        let aw = s.constraints.mul(w);
-        let b = inst.b.iter().zip(&aw).map(|(b, aw)| b - aw).collect();
+        let b = inst.b.iter().zip(aw).map(|(b, aw)| b - aw).collect();
         return (g.to_vec(), b);
     }
     let mut bw = ws.h_dense.mul_vec(&w[..s.n_z]);
