@@ -244,11 +244,20 @@ impl ActiveSetQp {
 
     /// `a_gᵀ x` for every group `g`.
     fn group_values(&self, x: &[f64]) -> Vec<f64> {
-        self.rows
-            .groups
-            .iter()
-            .map(|g| g.a.iter().map(|&(c, v)| v * x[c]).sum())
-            .collect()
+        let mut out = Vec::with_capacity(self.rows.groups.len());
+        self.group_values_into(x, &mut out);
+        out
+    }
+
+    /// [`Self::group_values`] into `out` (its storage kept).
+    fn group_values_into(&self, x: &[f64], out: &mut Vec<f64>) {
+        out.clear();
+        out.extend(
+            self.rows
+                .groups
+                .iter()
+                .map(|g| g.a.iter().map(|&(c, v)| v * x[c]).sum::<f64>()),
+        );
     }
 
     /// How the QPs so far were solved.
@@ -381,6 +390,19 @@ struct SoftRow {
     margin: f64,
     slope: f64,
     h: f64,
+}
+
+/// The vectors of one iteration of [`Method::iterate`], kept for the next.
+#[derive(Default)]
+struct Scratch {
+    /// The minimiser on the working set and its multipliers.
+    z: Vec<f64>,
+    lambda: Vec<f64>,
+    delta: Vec<f64>,
+    correction: Vec<f64>,
+    /// The step to it, and `a_gᵀ p` per group.
+    p: Vec<f64>,
+    s: Vec<f64>,
 }
 
 /// One run of the method on one QP.
@@ -705,30 +727,39 @@ impl<'a> Method<'a> {
     /// The minimiser of the objective in `z` on the working rows as equalities, and their
     /// multipliers: `S λ = −(e + rhs)`, `z* = −L⁻ᵀ (L⁻¹ l + V λ)`, with one step of iterative
     /// refinement on the rows (`S` is the worse conditioned part of the solve).
-    fn equality_minimiser(&self) -> (Vec<f64>, Vec<f64>) {
-        let mut lambda: Vec<f64> = self
-            .working
-            .iter()
-            .zip(&self.e)
-            .map(|(row, e)| -(e + row.rhs))
-            .collect();
-        self.solve_s(&mut lambda);
-        let mut z = self.z_of(&lambda);
+    fn equality_minimiser(&self, sc: &mut Scratch) {
+        let Scratch {
+            z,
+            lambda,
+            delta,
+            correction,
+            ..
+        } = sc;
+        lambda.clear();
+        lambda.extend(
+            self.working
+                .iter()
+                .zip(&self.e)
+                .map(|(row, e)| -(e + row.rhs)),
+        );
+        self.solve_s(lambda);
+        self.z_of(lambda, z);
         // z*(λ + δ) = z*(λ) − K⁻¹Cᵀδ, so C z*(λ + δ) = rhs for S δ = C z*(λ) − rhs.
-        let mut delta: Vec<f64> = self
-            .working
-            .iter()
-            .map(|row| row.sign * self.group_dot(row.group, &z) - row.rhs)
-            .collect();
-        self.solve_s(&mut delta);
-        let mut correction = vec![0.0; self.qp.n_z];
-        for (vi, di) in self.v.iter().zip(&delta) {
-            linalg::axpy(*di, vi, &mut correction);
+        delta.clear();
+        delta.extend(
+            self.working
+                .iter()
+                .map(|row| row.sign * self.group_dot(row.group, z) - row.rhs),
+        );
+        self.solve_s(delta);
+        correction.clear();
+        correction.resize(self.qp.n_z, 0.0);
+        for (vi, di) in self.v.iter().zip(delta.iter()) {
+            linalg::axpy(*di, vi, correction);
         }
-        linalg::back_substitute_transposed(&self.l, &mut correction);
-        linalg::axpy(-1.0, &correction, &mut z);
-        linalg::axpy(1.0, &delta, &mut lambda);
-        (z, lambda)
+        linalg::back_substitute_transposed(&self.l, correction);
+        linalg::axpy(-1.0, correction, z);
+        linalg::axpy(1.0, delta, lambda);
     }
 
     /// Overwrites `x` with `S⁻¹ x`.
@@ -737,15 +768,14 @@ impl<'a> Method<'a> {
         linalg::back_substitute_transposed(&self.ls, x);
     }
 
-    /// `−L⁻ᵀ (L⁻¹ l + V λ)`.
-    fn z_of(&self, lambda: &[f64]) -> Vec<f64> {
-        let mut z = self.y_l.clone();
+    /// `z = −L⁻ᵀ (L⁻¹ l + V λ)`.
+    fn z_of(&self, lambda: &[f64], z: &mut Vec<f64>) {
+        z.clone_from(&self.y_l);
         for (vi, li) in self.v.iter().zip(lambda) {
-            linalg::axpy(*li, vi, &mut z);
+            linalg::axpy(*li, vi, z);
         }
-        linalg::back_substitute_transposed(&self.l, &mut z);
+        linalg::back_substitute_transposed(&self.l, z);
         z.iter_mut().for_each(|v| *v = -*v);
-        z
     }
 
     /// `a_gᵀ x`.
@@ -759,15 +789,24 @@ impl<'a> Method<'a> {
 
     /// Iterates to the solution; returns the iteration count.
     fn run(&mut self) -> Result<u32, Handover> {
+        let mut scratch = Scratch::default();
+        self.iterate(&mut scratch)
+    }
+
+    fn iterate(&mut self, sc: &mut Scratch) -> Result<u32, Handover> {
         let qp = self.qp;
         let max_iterations = ITERATION_LIMIT_PER_VARIABLE * qp.n_z + 50;
         for iteration in 0..max_iterations {
-            let (z_star, lambda) = self.equality_minimiser();
-            let p: Vec<f64> = z_star.iter().zip(&self.dz).map(|(a, b)| a - b).collect();
+            self.equality_minimiser(sc);
+            let z_star = &sc.z;
+            sc.p.clear();
+            sc.p.extend(z_star.iter().zip(&self.dz).map(|(a, b)| a - b));
+            let p = &sc.p;
             // A step at rounding level is no step: go to the multipliers.
-            let p_norm = linalg::norm_inf(&p);
+            let p_norm = linalg::norm_inf(p);
             let negligible = p_norm <= 1e-13 * (1.0 + linalg::norm_inf(&self.dz));
-            let s = qp.group_values(&p);
+            qp.group_values_into(p, &mut sc.s);
+            let s = &sc.s;
             // Ratio test over the inequalities not in the working set.
             let threshold = |g: usize| 1e-12 * qp.norm1[g] * p_norm;
             let mut alpha = 1.0;
@@ -811,8 +850,8 @@ impl<'a> Method<'a> {
                 // the method moves again: it keeps drops and additions from cycling among the
                 // rows that are tight together.
                 self.lowest_index = alpha == 0.0;
-                linalg::axpy(alpha, &p, &mut self.dz);
-                linalg::axpy(alpha, &s, &mut self.t);
+                linalg::axpy(alpha, p, &mut self.dz);
+                linalg::axpy(alpha, s, &mut self.t);
                 let joined = match blocking {
                     Blocking::Hard { group, row, sign } => self.push(WorkingRow {
                         group,
@@ -839,8 +878,9 @@ impl<'a> Method<'a> {
                 }
                 continue;
             }
-            self.dz = z_star;
-            linalg::axpy(1.0, &s, &mut self.t);
+            std::mem::swap(&mut self.dz, &mut sc.z);
+            linalg::axpy(1.0, &sc.s, &mut self.t);
+            let lambda = &sc.lambda;
             // At the minimiser on the working set: is every multiplier of the right sign?
             let scale = lambda.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             let tolerance = DUAL_TOLERANCE * (1.0 + scale);
@@ -849,7 +889,7 @@ impl<'a> Method<'a> {
                 Member::Hard { row } => row,
                 Member::Kink { soft } => self.soft[soft].row,
             };
-            for (i, (row, &li)) in self.working.iter().zip(&lambda).enumerate() {
+            for (i, (row, &li)) in self.working.iter().zip(lambda).enumerate() {
                 let violation = match row.member {
                     Member::Hard { .. } => -li,
                     Member::Kink { soft } => (-li).max(li - self.soft[soft].slope),
@@ -864,15 +904,16 @@ impl<'a> Method<'a> {
                 }
             }
             let Some((i, _)) = worst else {
-                self.lambda = lambda;
+                self.lambda.clone_from(lambda);
                 return Ok(iteration as u32 + 1);
             };
             self.ignored.clear();
             match self.working[i].member {
                 Member::Hard { .. } => self.remove(i),
                 Member::Kink { soft } => {
+                    let leaving_below = sc.lambda[i] < 0.0;
                     self.remove(i);
-                    if lambda[i] < 0.0 {
+                    if leaving_below {
                         self.state[soft] = SlackState::Off;
                     } else {
                         self.state[soft] = SlackState::On;
