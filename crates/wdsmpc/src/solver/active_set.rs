@@ -265,6 +265,21 @@ impl ActiveSetQp {
         self.stats
     }
 
+    /// The dual method on a QP whose current point is far from feasible, with the given factor
+    /// of `h_dense` or its own; `None` when it fails (the interior point then takes the QP).
+    fn solve_dual(
+        &mut self,
+        h_dense: &Mat,
+        h_diag: &[f64],
+        q: &[f64],
+        b: &[f64],
+    ) -> Option<QpOutcome> {
+        if !self.factor_given && !linalg::cholesky_to(h_dense, &mut self.given_factor) {
+            return None;
+        }
+        self.dual.solve(&self.given_factor, h_diag, q, b).ok()
+    }
+
     /// The active-set method alone: the solution and whether the current point violated hard
     /// rows, or why it handed over.
     pub fn solve_active_set(
@@ -365,23 +380,6 @@ impl QpSolver for ActiveSetQp {
     }
 }
 
-impl ActiveSetQp {
-    /// The dual method on a QP whose current point is far from feasible, with the given factor
-    /// of `h_dense` or its own; `None` when it fails (the interior point then takes the QP).
-    fn solve_dual(
-        &mut self,
-        h_dense: &Mat,
-        h_diag: &[f64],
-        q: &[f64],
-        b: &[f64],
-    ) -> Option<QpOutcome> {
-        if !self.factor_given && !linalg::cholesky_to(h_dense, &mut self.given_factor) {
-            return None;
-        }
-        self.dual.solve(&self.given_factor, h_diag, q, b).ok()
-    }
-}
-
 /// A row with a penalised excess `ξ = σ aᵀz − β ≥ 0`: `½ h ξ² + c ξ`.
 #[derive(Clone, Copy, Debug)]
 struct SoftRow {
@@ -396,7 +394,7 @@ struct SoftRow {
     h: f64,
 }
 
-/// The vectors of one iteration of [`Method::iterate`], kept for the next.
+/// The vectors of one iteration of [`Method::run`], kept for the next.
 #[derive(Default)]
 struct Scratch {
     /// The minimiser on the working set and its multipliers.
@@ -793,11 +791,7 @@ impl<'a> Method<'a> {
 
     /// Iterates to the solution; returns the iteration count.
     fn run(&mut self) -> Result<u32, Handover> {
-        let mut scratch = Scratch::default();
-        self.iterate(&mut scratch)
-    }
-
-    fn iterate(&mut self, sc: &mut Scratch) -> Result<u32, Handover> {
+        let sc = &mut Scratch::default();
         let qp = self.qp;
         let max_iterations = ITERATION_LIMIT_PER_VARIABLE * qp.n_z + 50;
         for iteration in 0..max_iterations {

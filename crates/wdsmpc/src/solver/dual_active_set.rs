@@ -405,8 +405,8 @@ impl DualActiveSet {
     /// one nonzero in `d[k..]`, at `k`, and `d[..=k]` becomes `R`'s column `k`.
     fn add_row(&mut self, d: &mut [f64], k: usize) {
         let n = self.n_z + self.n_xi;
-        let nonzeros: Vec<usize> = (k..n).filter(|&i| d[i] != 0.0).collect();
-        if let [only] = nonzeros[..] {
+        let mut nonzeros = (k..n).filter(|&i| d[i] != 0.0);
+        if let (Some(only), None) = (nonzeros.next(), nonzeros.next()) {
             // One nonzero: a swap of two columns suffices.
             if only != k {
                 self.swap_columns(only, k);

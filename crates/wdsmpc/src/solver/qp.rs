@@ -202,9 +202,7 @@ impl Constraints {
 
     /// The ℓ1 violation of the same rows: `Σ |r|` over the equalities, `Σ r₊` over the rest.
     pub fn violation_l1(&self, x: &[f64], b: &[f64], n_eq: usize) -> f64 {
-        let r = self.residuals(x, b);
-        let eq: f64 = r[..n_eq].iter().map(|v| v.abs()).sum();
-        eq + r[n_eq..].iter().map(|v| v.max(0.0)).sum::<f64>()
+        l1_violation(&self.residuals(x, b), n_eq)
     }
 
     /// `Aᵀ y`.
@@ -226,6 +224,12 @@ impl Constraints {
                 .sum::<f64>()
         }));
     }
+}
+
+/// `Σ |r|` over the first `n_eq` residuals `r = A x − b` (equalities), `Σ r₊` over the rest.
+pub fn l1_violation(r: &[f64], n_eq: usize) -> f64 {
+    let eq: f64 = r[..n_eq].iter().map(|v| v.abs()).sum();
+    eq + r[n_eq..].iter().map(|v| v.max(0.0)).sum::<f64>()
 }
 
 fn clarabel_settings(qp: &QpSettings) -> DefaultSettings<f64> {

@@ -52,8 +52,7 @@ pub trait SqpProblem {
     fn violation_l1_of(&self, ax: &[f64]) -> f64 {
         let (_, b, n_eq) = self.rows();
         let r: Vec<f64> = ax.iter().zip(b).map(|(ax, b)| ax - b).collect();
-        let eq: f64 = r[..n_eq].iter().map(|v| v.abs()).sum();
-        eq + r[n_eq..].iter().map(|v| v.max(0.0)).sum::<f64>()
+        super::qp::l1_violation(&r, n_eq)
     }
     fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals {
         self.kkt_residuals_at(x, &self.gradient(x), y)
