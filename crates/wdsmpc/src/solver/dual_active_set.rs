@@ -16,9 +16,9 @@
 //! rows' image, the others their null space in the `H` metric. Rows join with Givens rotations
 //! of `J`'s free columns and leave with rotations that restore `R`'s triangle.
 //!
-//! Internally the variables are ordered `[ξ; z]`: at `−H⁻¹q` every slack with a positive
-//! penalty slope sits below zero, and its bound row, the first rows to join, then each join
-//! without a rotation (its normal meets one free column of `J`).
+//! Internally the variables are ordered `[ξ; z]`. At `−H⁻¹q` a slack with a positive penalty
+//! slope lies below its bound; those bound rows join first, in slack order and in closed form
+//! (each normal meets only its slack's column of `J`, so no rotation is needed).
 
 use super::dense_ipm::slack_rows;
 use super::qp::{QpOutcome, QpStatus};
