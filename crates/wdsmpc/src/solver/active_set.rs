@@ -29,8 +29,9 @@
 //! ([`QpSolver::solve_near`]: another start's point). Where there is none, or it too violates
 //! more, the dual active-set method ([`super::dual_active_set`]) solves the QP: it needs no
 //! feasible point, and costs about a quarter of the interior point on the reference network's
-//! blocked QPs. Only where it fails (`H` not positive definite, or an infeasible QP) does the
-//! interior point take such a QP.
+//! blocked QPs. It also takes over a solve's first QP once the method has spent
+//! [`FIRST_QP_ITERATIONS_PER_VARIABLE`] `· n_z` iterations on it. Only where it fails (`H` not
+//! positive definite, or an infeasible QP) does the interior point take such a QP.
 //!
 //! The QP goes to the interior-point method instead when a violated hard row is still violated
 //! at the end (the QP may be infeasible, or `M` too small), a slope `c` is negative (then a slack
@@ -105,8 +106,11 @@ pub enum Handover {
     Degenerate,
     /// The reduced Hessian `K` failed its Cholesky factorisation.
     NotPositiveDefinite,
-    /// No solution within `15 n_z + 50` iterations.
+    /// No solution within `15 n_z + 50` iterations (a solve's later QPs).
     IterationLimit,
+    /// A solve's first QP (no working set carried from the last) not solved within
+    /// [`FIRST_QP_ITERATIONS_PER_VARIABLE`] `· n_z` iterations: the dual method takes it.
+    LongFirstWalk,
 }
 
 /// Counts of how the QPs of one solver were solved.
@@ -118,9 +122,10 @@ pub struct ActiveSetStats {
     /// elastic, or the method began at the given feasible point instead).
     pub from_infeasible_point: usize,
     /// By the dual active-set method ([`super::dual_active_set`]), because the current point
-    /// (and the given one, if any) violated more hard rows than the elastic limit.
+    /// (and the given one, if any) violated more hard rows than the elastic limit, or a
+    /// solve's first QP took the method too long ([`Handover::LongFirstWalk`]).
     pub by_dual_method: usize,
-    /// By the interior-point method, for the same reason, where the dual method failed.
+    /// By the interior-point method, for the same reasons, where the dual method failed.
     pub far_from_feasible: usize,
     /// By the interior-point method for another reason (see [`Handover`]).
     pub handed_over: usize,
@@ -145,6 +150,12 @@ const DEPENDENCE_TOLERANCE: f64 = 1e-12;
 /// `groups · n_z`: past some 15 `n_z` iterations (long degenerate walks, seen on long horizons)
 /// the interior point is the cheaper way to finish.
 const ITERATION_LIMIT_PER_VARIABLE: usize = 15;
+/// A solve's first QP, which starts without the last QP's working set, goes to the dual method
+/// after this many iterations per variable in `z`: the dual method adds about one row per row
+/// active at the solution, where a long primal walk turns slacks on and off on its way. On the
+/// reference loops (72 steps, instructions) 2 did best of 0.5, 1, 1.5, 2, 3 and no limit:
+/// dib 0.454e9 → 0.390e9, idib 0.562e9 → 0.529e9, ib 0.235e9 → 0.240e9, `none` unchanged.
+const FIRST_QP_ITERATIONS_PER_VARIABLE: usize = 2;
 /// Multipliers are accepted down to this fraction of their largest magnitude below zero.
 const DUAL_TOLERANCE: f64 = 1e-10;
 
@@ -306,7 +317,15 @@ impl ActiveSetQp {
         z0: Option<&[f64]>,
     ) -> Result<(QpOutcome, bool, Vec<bool>), Handover> {
         let mut method = Method::start(self, h_dense, h_diag, q, b, previous, z0)?;
-        let iterations = method.run()?;
+        let iterations = if previous.is_none() {
+            let limit = FIRST_QP_ITERATIONS_PER_VARIABLE * self.n_z;
+            method.run(limit).map_err(|e| match e {
+                Handover::IterationLimit => Handover::LongFirstWalk,
+                e => e,
+            })?
+        } else {
+            method.run(ITERATION_LIMIT_PER_VARIABLE * self.n_z + 50)?
+        };
         let elastic = method.soft.len() > self.n_xi;
         let out = method.outcome(iterations)?;
         Ok((out, elastic, method.working_rows()))
@@ -353,20 +372,22 @@ impl QpSolver for ActiveSetQp {
                 self.stats.from_infeasible_point += usize::from(elastic || from_hint);
                 out
             }
-            Err(Handover::TooManyViolations) => match self.solve_dual(h_dense, h_diag, q, b) {
-                Some(out) => {
-                    self.stats.by_dual_method += 1;
-                    // The next QP starts from its rows (those with a positive multiplier), as
-                    // after a solve of the method itself: 7 % fewer instructions on the
-                    // reference idib loop than starting from every row active at its point.
-                    self.previous = Some(out.y.iter().map(|&y| y > 0.0).collect());
-                    out
+            Err(Handover::TooManyViolations | Handover::LongFirstWalk) => {
+                match self.solve_dual(h_dense, h_diag, q, b) {
+                    Some(out) => {
+                        self.stats.by_dual_method += 1;
+                        // The next QP starts from its rows (those with a positive multiplier), as
+                        // after a solve of the method itself: 7 % fewer instructions on the
+                        // reference idib loop than starting from every row active at its point.
+                        self.previous = Some(out.y.iter().map(|&y| y > 0.0).collect());
+                        out
+                    }
+                    None => {
+                        self.stats.far_from_feasible += 1;
+                        self.fallback.solve(h_dense, h_diag, q, b)
+                    }
                 }
-                None => {
-                    self.stats.far_from_feasible += 1;
-                    self.fallback.solve(h_dense, h_diag, q, b)
-                }
-            },
+            }
             Err(_) => {
                 // Counted as a rescue in the SQP's report: the method itself failed.
                 self.stats.handed_over += 1;
@@ -790,10 +811,9 @@ impl<'a> Method<'a> {
     }
 
     /// Iterates to the solution; returns the iteration count.
-    fn run(&mut self) -> Result<u32, Handover> {
+    fn run(&mut self, max_iterations: usize) -> Result<u32, Handover> {
         let sc = &mut Scratch::default();
         let qp = self.qp;
-        let max_iterations = ITERATION_LIMIT_PER_VARIABLE * qp.n_z + 50;
         for iteration in 0..max_iterations {
             self.equality_minimiser(sc);
             let z_star = &sc.z;
