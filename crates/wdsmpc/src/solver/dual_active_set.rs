@@ -354,7 +354,7 @@ impl DualActiveSet {
         }
         self.j.clear();
         self.j.resize(n * n, 0.0);
-        self.r.clear();
+        // Each column of `R` is written when its row joins, before it is read: no zeroing.
         self.r.resize(n * n, 0.0);
         for (k, &h) in h_diag.iter().enumerate() {
             self.j[k * n + k] = 1.0 / h.sqrt();
