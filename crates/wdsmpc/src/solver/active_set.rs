@@ -291,8 +291,8 @@ impl ActiveSetQp {
         self.dual.solve(&self.given_factor, h_diag, q, b).ok()
     }
 
-    /// The active-set method alone: the solution and whether the current point violated hard
-    /// rows, or why it handed over.
+    /// The active-set method alone (with its full iteration limit, also on a first QP): the
+    /// solution and whether the current point violated hard rows, or why it handed over.
     pub fn solve_active_set(
         &self,
         h_dense: &Mat,
@@ -300,31 +300,34 @@ impl ActiveSetQp {
         q: &[f64],
         b: &[f64],
     ) -> Result<(QpOutcome, bool), Handover> {
-        self.run(h_dense, h_diag, q, b, None, None)
+        self.run(h_dense, h_diag, q, b, StartAt::Current(None), Walk::Full)
             .map(|(out, elastic, _)| (out, elastic))
     }
 
-    /// The method from `z0` (the current point when `None`), with the first working set
-    /// `previous` allows (all rows active at the start when `None`); also returns the final
-    /// working set, by row.
+    /// The method from where `from` says, within the iterations `walk` allows; also returns
+    /// the final working set, by row.
     fn run(
         &self,
         h_dense: &Mat,
         h_diag: &[f64],
         q: &[f64],
         b: &[f64],
-        previous: Option<&[bool]>,
-        z0: Option<&[f64]>,
+        from: StartAt,
+        walk: Walk,
     ) -> Result<(QpOutcome, bool, Vec<bool>), Handover> {
+        let (previous, z0) = match from {
+            StartAt::Current(previous) => (previous, None),
+            StartAt::Point(z0) => (None, Some(z0)),
+        };
         let mut method = Method::start(self, h_dense, h_diag, q, b, previous, z0)?;
-        let iterations = if previous.is_none() {
-            let limit = FIRST_QP_ITERATIONS_PER_VARIABLE * self.n_z;
-            method.run(limit).map_err(|e| match e {
-                Handover::IterationLimit => Handover::LongFirstWalk,
-                e => e,
-            })?
-        } else {
-            method.run(ITERATION_LIMIT_PER_VARIABLE * self.n_z + 50)?
+        let iterations = match walk {
+            Walk::FirstQp => method
+                .run(FIRST_QP_ITERATIONS_PER_VARIABLE * self.n_z)
+                .map_err(|e| match e {
+                    Handover::IterationLimit => Handover::LongFirstWalk,
+                    e => e,
+                })?,
+            Walk::Full => method.run(ITERATION_LIMIT_PER_VARIABLE * self.n_z + 50)?,
         };
         let elastic = method.soft.len() > self.n_xi;
         let out = method.outcome(iterations)?;
@@ -359,11 +362,19 @@ impl QpSolver for ActiveSetQp {
         x0: Option<&[f64]>,
     ) -> QpOutcome {
         let previous = self.previous.take();
-        let mut result = self.run(h_dense, h_diag, q, b, previous.as_deref(), None);
+        // A solve's first QP has no working set from the last: the dual method takes it over
+        // after a short walk.
+        let walk = if previous.is_none() {
+            Walk::FirstQp
+        } else {
+            Walk::Full
+        };
+        let current = StartAt::Current(previous.as_deref());
+        let mut result = self.run(h_dense, h_diag, q, b, current, walk);
         let mut from_hint = false;
         if let (Err(Handover::TooManyViolations), Some(x0)) = (&result, x0) {
             from_hint = true;
-            result = self.run(h_dense, h_diag, q, b, None, Some(x0));
+            result = self.run(h_dense, h_diag, q, b, StartAt::Point(x0), Walk::FirstQp);
         }
         let out = match result {
             Ok((out, elastic, working)) => {
@@ -399,6 +410,26 @@ impl QpSolver for ActiveSetQp {
         self.factor_given = false;
         out
     }
+}
+
+/// Where a run of the method starts.
+#[derive(Clone, Copy, Debug)]
+enum StartAt<'a> {
+    /// At the current point, with the first working set the last QP's final one allows (all
+    /// rows active there when `None`).
+    Current(Option<&'a [bool]>),
+    /// At a given feasible point, with all rows active there.
+    Point(&'a [f64]),
+}
+
+/// How many iterations a run of the method may take.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Walk {
+    /// A solve's first QP within the SQP: [`FIRST_QP_ITERATIONS_PER_VARIABLE`] `· n_z`, then
+    /// [`Handover::LongFirstWalk`].
+    FirstQp,
+    /// `15 n_z + 50`, then [`Handover::IterationLimit`].
+    Full,
 }
 
 /// A row with a penalised excess `ξ = σ aᵀz − β ≥ 0`: `½ h ξ² + c ξ`.
