@@ -272,7 +272,7 @@ fn label(what: &str, e: TestCaseError) -> TestCaseError {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+    #![proptest_config(common::proptest_config(48))]
 
     /// From the hold start (which often violates level bounds: the elastic path) and from the
     /// point the first QP leads to (feasible: the method must solve it itself), on random

@@ -2,13 +2,15 @@
 //! meets the junction balance to 1e-9 at every step of the horizon, respects every hard bound,
 //! and its first input (kept inside the bounds against rounding) is what the controller applies.
 
+mod common;
+
 use proptest::prelude::*;
 use wdsmpc::model::JunctionBalance;
 use wdsmpc::mpc::Mpc;
 use wdsmpc::{Problem, Strategy};
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+    #![proptest_config(common::proptest_config(24))]
 
     #[test]
     fn plans_meet_the_balance_and_the_bounds(

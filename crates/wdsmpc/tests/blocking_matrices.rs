@@ -1,6 +1,8 @@
 //! The blocking maps for lengths [1, 2, 3, 4, 5, 9] against matrices written out by hand, and
 //! their invariants on random lengths (proptest).
 
+mod common;
+
 use proptest::prelude::*;
 use wdsmpc::blocking::{block_starts, uniform_lengths, BlockingMap, Strategy};
 
@@ -173,6 +175,8 @@ fn lengths_strategy() -> impl proptest::strategy::Strategy<Value = Vec<usize>> {
 }
 
 proptest! {
+    #![proptest_config(common::proptest_config(256))]
+
     #[test]
     fn ib_is_constant_within_blocks(lengths in lengths_strategy(), z in proptest::collection::vec(-100.0f64..100.0, 10)) {
         let horizon: usize = lengths.iter().sum();

@@ -4,6 +4,8 @@
 //! independently of the generator, by an LP per step); and a short closed loop on a small
 //! generated network converges and keeps every tank in its band.
 
+mod common;
+
 use proptest::prelude::*;
 use wdsmpc::generate::{generate, GenerateSettings};
 use wdsmpc::model::JunctionBalance;
@@ -143,7 +145,7 @@ fn the_barcelona_preset_has_the_literature_counts() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+    #![proptest_config(common::proptest_config(48))]
 
     /// Counts in Barcelona's proportions, across sizes.
     #[test]

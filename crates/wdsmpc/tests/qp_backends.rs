@@ -125,7 +125,7 @@ fn row_groups_reproduce_the_constraint_matrix() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+    #![proptest_config(common::proptest_config(48))]
 
     #[test]
     fn dense_ipm_and_clarabel_solve_the_same_qp(

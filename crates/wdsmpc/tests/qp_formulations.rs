@@ -135,7 +135,7 @@ fn both_qps(s: &OcpStructure, inst: &OcpInstance, w: &[f64]) -> Agreement {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 32, ..ProptestConfig::default() })]
+    #![proptest_config(common::proptest_config(32))]
 
     #[test]
     fn both_forms_of_one_qp_have_the_same_solution(

@@ -122,7 +122,7 @@ fn both_forms_agree_at_the_point_of_any_reduced_input() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
+    #![proptest_config(common::proptest_config(16))]
 
     /// On the convex variant the OCP has one minimiser: both forms must find it, the condensed
     /// one by the SQP and the stage-wise one by the interior-point method (`auto`: with the

@@ -121,7 +121,7 @@ fn compare_qp_sequence(
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+    #![proptest_config(common::proptest_config(24))]
 
     #[test]
     fn the_working_set_gives_clarabels_step(

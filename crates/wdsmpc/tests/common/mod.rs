@@ -1,12 +1,28 @@
-//! Helpers shared by the QP tests: random controller states and closed-loop costs.
+//! Helpers shared by the tests: the property tests' configuration, random controller states and
+//! closed-loop costs.
 
 // Each test binary compiles this module and uses only part of it.
 #![allow(dead_code)]
 
+use proptest::test_runner::{Config as ProptestConfig, RngSeed};
 use wdsmpc::mpc::{Mpc, MpcStep};
 use wdsmpc::ocp::{OcpData, OcpInstance, OcpStructure};
 use wdsmpc::solver::QpSettings;
 use wdsmpc::{sim, Problem, Strategy};
+
+/// The seed every property test draws its cases from, so that a run (CI's included) is a
+/// function of the code alone. `PROPTEST_RNG_SEED=<n>` and `PROPTEST_CASES=<k>` explore other
+/// cases; a failure found that way goes into the test's `.proptest-regressions` file.
+pub const PROPTEST_SEED: u64 = 20_261_213;
+
+/// `cases` cases drawn from [`PROPTEST_SEED`].
+pub fn proptest_config(cases: u32) -> ProptestConfig {
+    ProptestConfig {
+        cases,
+        rng_seed: RngSeed::Fixed(PROPTEST_SEED),
+        ..ProptestConfig::default()
+    }
+}
 
 /// Levels anywhere in the tanks (5 cm from the physical bounds) and previous inputs anywhere in
 /// range, from fractions in [0, 1].
