@@ -106,9 +106,10 @@ pub enum Handover {
     Degenerate,
     /// The reduced Hessian `K` failed its Cholesky factorisation.
     NotPositiveDefinite,
-    /// No solution within `15 n_z + 50` iterations (a solve's later QPs).
+    /// No solution within `15 n_z + 50` iterations (a QP that began with the last one's
+    /// working set, or the method alone).
     IterationLimit,
-    /// A solve's first QP (no working set carried from the last) not solved within
+    /// A QP without the last one's working set (a solve's first) not solved within
     /// [`FIRST_QP_ITERATIONS_PER_VARIABLE`] `· n_z` iterations: the dual method takes it.
     LongFirstWalk,
 }
@@ -362,8 +363,8 @@ impl QpSolver for ActiveSetQp {
         x0: Option<&[f64]>,
     ) -> QpOutcome {
         let previous = self.previous.take();
-        // A solve's first QP has no working set from the last: the dual method takes it over
-        // after a short walk.
+        // Without a working set from the last QP (a solve's first QP, or one after the interior
+        // point took the last) the dual method takes over after a short walk.
         let walk = if previous.is_none() {
             Walk::FirstQp
         } else {
@@ -425,8 +426,8 @@ enum StartAt<'a> {
 /// How many iterations a run of the method may take.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Walk {
-    /// A solve's first QP within the SQP: [`FIRST_QP_ITERATIONS_PER_VARIABLE`] `· n_z`, then
-    /// [`Handover::LongFirstWalk`].
+    /// A QP without the last QP's working set (a solve's first) within the SQP:
+    /// [`FIRST_QP_ITERATIONS_PER_VARIABLE`] `· n_z`, then [`Handover::LongFirstWalk`].
     FirstQp,
     /// `15 n_z + 50`, then [`Handover::IterationLimit`].
     Full,
