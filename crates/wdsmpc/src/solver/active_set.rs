@@ -153,7 +153,8 @@ const DEPENDENCE_TOLERANCE: f64 = 1e-12;
 const ITERATION_LIMIT_PER_VARIABLE: usize = 15;
 /// A solve's first QP, which starts without the last QP's working set, goes to the dual method
 /// after this many iterations per variable in `z`: the dual method adds about one row per row
-/// active at the solution, where a long primal walk turns slacks on and off on its way. On the
+/// active at the solution, where the primal walk from a blocked start is long (idib's first QPs
+/// took 56 iterations on average, with 2.9 slack changes that refactor `K`). On the
 /// reference loops (72 steps, instructions) 2 did best of 0.5, 1, 1.5, 2, 3 and no limit:
 /// dib 0.454e9 → 0.390e9, idib 0.562e9 → 0.529e9, ib 0.235e9 → 0.240e9, `none` unchanged.
 const FIRST_QP_ITERATIONS_PER_VARIABLE: usize = 2;
