@@ -240,6 +240,21 @@ pub struct RowGroups {
     pub slack_bounds: Vec<(usize, usize)>,
 }
 
+impl RowGroup {
+    /// `aᵀ x` (`x` in `z`).
+    pub fn dot(&self, x: &[f64]) -> f64 {
+        self.a.iter().map(|&(c, v)| v * x[c]).sum()
+    }
+}
+
+impl RowGroups {
+    /// `a_gᵀ x` for every group `g`, into `out` (its storage kept).
+    pub fn values_into(&self, x: &[f64], out: &mut Vec<f64>) {
+        out.clear();
+        out.extend(self.groups.iter().map(|g| g.dot(x)));
+    }
+}
+
 /// The constraint matrix of the lifted QP and the Hessian of its extra variables (see
 /// [`OcpStructure::lifted_constraints`]).
 #[derive(Clone, Debug)]

@@ -258,19 +258,8 @@ impl ActiveSetQp {
     /// `a_gᵀ x` for every group `g`.
     fn group_values(&self, x: &[f64]) -> Vec<f64> {
         let mut out = Vec::with_capacity(self.rows.groups.len());
-        self.group_values_into(x, &mut out);
+        self.rows.values_into(x, &mut out);
         out
-    }
-
-    /// [`Self::group_values`] into `out` (its storage kept).
-    fn group_values_into(&self, x: &[f64], out: &mut Vec<f64>) {
-        out.clear();
-        out.extend(
-            self.rows
-                .groups
-                .iter()
-                .map(|g| g.a.iter().map(|&(c, v)| v * x[c]).sum::<f64>()),
-        );
     }
 
     /// How the QPs so far were solved.
@@ -805,7 +794,7 @@ impl<'a> Method<'a> {
         delta.extend(
             self.working
                 .iter()
-                .map(|row| row.sign * self.group_dot(row.group, z) - row.rhs),
+                .map(|row| row.sign * self.qp.rows.groups[row.group].dot(z) - row.rhs),
         );
         self.solve_s(delta);
         correction.clear();
@@ -834,15 +823,6 @@ impl<'a> Method<'a> {
         z.iter_mut().for_each(|v| *v = -*v);
     }
 
-    /// `a_gᵀ x`.
-    fn group_dot(&self, group: usize, x: &[f64]) -> f64 {
-        self.qp.rows.groups[group]
-            .a
-            .iter()
-            .map(|&(c, v)| v * x[c])
-            .sum()
-    }
-
     /// Iterates to the solution; returns the iteration count.
     fn run(&mut self, max_iterations: usize) -> Result<u32, Handover> {
         let sc = &mut Scratch::default();
@@ -856,7 +836,7 @@ impl<'a> Method<'a> {
             // A step at rounding level is no step: go to the multipliers.
             let p_norm = linalg::norm_inf(p);
             let negligible = p_norm <= 1e-13 * (1.0 + linalg::norm_inf(&self.dz));
-            qp.group_values_into(p, &mut sc.s);
+            qp.rows.values_into(p, &mut sc.s);
             let s = &sc.s;
             // Ratio test over the inequalities not in the working set.
             let threshold = |g: usize| 1e-12 * qp.norm1[g] * p_norm;

@@ -77,8 +77,8 @@ pub struct DualActiveSet {
     n_z: usize,
     n_xi: usize,
     rows: Vec<Row>,
-    /// Nonzeros `(column in z, value)` of each group's vector.
-    groups: Vec<Vec<(usize, f64)>>,
+    /// The rows by group: each group's vector `a` in `z`.
+    row_groups: RowGroups,
     /// `‖a_r‖₂` per row, to rank violations.
     norms: Vec<f64>,
     /// The bound row of each slack.
@@ -112,12 +112,11 @@ impl DualActiveSet {
             .enumerate()
             .map(|(r, k)| k.ok_or_else(|| format!("row {r} is in no group and bounds no slack")))
             .collect::<Result<_, _>>()?;
-        let groups: Vec<Vec<(usize, f64)>> = rows.groups.iter().map(|g| g.a.clone()).collect();
         let norms = rows_read
             .iter()
             .map(|row| match *row {
                 Row::Group { group, slack, .. } => {
-                    let a2: f64 = groups[group].iter().map(|(_, v)| v * v).sum();
+                    let a2: f64 = rows.groups[group].a.iter().map(|(_, v)| v * v).sum();
                     (a2 + if slack.is_some() { 1.0 } else { 0.0 }).sqrt()
                 }
                 Row::SlackBound { .. } => 1.0,
@@ -131,7 +130,7 @@ impl DualActiveSet {
             n_z,
             n_xi,
             rows: rows_read,
-            groups,
+            row_groups: rows.clone(),
             norms,
             slack_bound_rows,
             j: Vec::new(),
@@ -143,7 +142,7 @@ impl DualActiveSet {
     fn for_each_entry(&self, r: usize, mut f: impl FnMut(usize, f64)) {
         match self.rows[r] {
             Row::Group { group, sign, slack } => {
-                for &(c, v) in &self.groups[group] {
+                for &(c, v) in &self.row_groups.groups[group].a {
                     f(self.n_xi + c, sign * v);
                 }
                 if let Some(k) = slack {
@@ -202,7 +201,7 @@ impl DualActiveSet {
                 self.join_slack_bound(k, h, b[r], &mut st);
             }
         }
-        let mut group_values = vec![0.0; self.groups.len()];
+        let mut group_values = Vec::with_capacity(self.row_groups.groups.len());
         while let Some(p) = self.most_violated(&st, b, &mut group_values) {
             self.meet(p, b, &mut st)?;
         }
@@ -244,11 +243,9 @@ impl DualActiveSet {
     }
 
     /// The row most violated at the current point relative to its norm, if any.
-    fn most_violated(&self, st: &State, b: &[f64], group_values: &mut [f64]) -> Option<usize> {
+    fn most_violated(&self, st: &State, b: &[f64], group_values: &mut Vec<f64>) -> Option<usize> {
         let (x_xi, x_z) = st.x.split_at(self.n_xi);
-        for (t, a) in group_values.iter_mut().zip(&self.groups) {
-            *t = a.iter().map(|&(c, v)| v * x_z[c]).sum();
-        }
+        self.row_groups.values_into(x_z, group_values);
         let mut chosen: Option<(usize, f64)> = None;
         for (r, row) in self.rows.iter().enumerate() {
             if st.in_active[r] {
@@ -309,10 +306,10 @@ impl DualActiveSet {
             // Full step onto the row: n_pᵀ(x + t z) = −b_p, and n_pᵀz = ‖d₂‖².
             let full = (!dependent).then(|| (self.row_value(p, &st.x) - b[p]) / free_norm2);
             let (t, leaving) = match (partial, full) {
+                (Some((i, t)), Some(f)) if t < f => (t, Some(i)),
+                (Some((i, t)), None) => (t, Some(i)),
+                (_, Some(f)) => (f, None),
                 (None, None) => return Err(DualFailure::Infeasible),
-                (Some((i, t)), full) if full.is_none_or(|f| t < f) => (t, Some(i)),
-                (_, Some(t)) => (t, None),
-                (Some(_), None) => unreachable!("a partial step without a full one is taken above"),
             };
             if full.is_some() {
                 linalg::axpy(t, &st.step, &mut st.x);
