@@ -10,13 +10,20 @@
 //! while the helper polls starts within microseconds. The price is up to a millisecond of one
 //! core after every step, on each side.
 //!
+//! Two busy threads can also end up on one core: the scheduler may wake the caller on the
+//! helper's core, and neither then leaves it (each stays cache-hot, and polling keeps both
+//! runnable), so the helper's job only begins when the caller's has ended. Traced on the
+//! reference network's idib loop this happened in 0 to 72 of 72 steps from one run to the
+//! next. So on Linux the caller moves the helper off its own core when it posts a job
+//! (`cpus::keep_apart`); elsewhere the scheduler decides alone.
+//!
 //! [`HelperThread::run_beside`] borrows like [`std::thread::scope`]: the job may hold
 //! references to the caller's data, because `run_beside` does not return (nor unwind) before
 //! the job has ended. A panic in the job is caught on the helper and resumed on the caller.
 
 use std::any::Any;
 use std::panic::{self, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, Ordering::SeqCst};
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering::SeqCst};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::{self, JoinHandle, Thread};
 use std::time::{Duration, Instant};
@@ -41,6 +48,8 @@ struct Shared {
     /// The caller of the current job, to unpark if it parked waiting for `finished`.
     caller: Mutex<Option<Thread>>,
     stop: AtomicBool,
+    /// The helper's kernel thread id, once it has started (0 before).
+    helper_tid: AtomicI32,
 }
 
 /// One helper thread, started by [`HelperThread::start`] and stopped (joined) on drop.
@@ -61,11 +70,15 @@ impl HelperThread {
             caller_asleep: AtomicBool::new(false),
             caller: Mutex::new(None),
             stop: AtomicBool::new(false),
+            helper_tid: AtomicI32::new(0),
         });
         let for_helper = Arc::clone(&shared);
         let handle = thread::Builder::new()
             .name("wdsmpc-helper".into())
-            .spawn(move || serve(&for_helper))
+            .spawn(move || {
+                for_helper.helper_tid.store(cpus::thread_id(), SeqCst);
+                serve(&for_helper)
+            })
             .ok()?;
         Some(HelperThread {
             shared,
@@ -95,6 +108,8 @@ impl HelperThread {
         let erased: Job =
             unsafe { std::mem::transmute::<Box<dyn FnOnce() + Send + '_>, Job>(boxed) };
         let shared = &*self.shared;
+        // Before the job is posted, so that it runs where the helper is moved to.
+        cpus::keep_apart(shared.helper_tid.load(SeqCst));
         *lock(&shared.caller) = Some(thread::current());
         *lock(&shared.job) = Some(erased);
         shared.finished.store(false, SeqCst);
@@ -195,6 +210,84 @@ fn poll_then_park(flag: &AtomicBool, asleep: &AtomicBool) {
     }
 }
 
+/// Where the helper runs, on Linux: off the caller's core.
+#[cfg(target_os = "linux")]
+mod cpus {
+    use std::mem::{size_of, zeroed};
+
+    /// A set of cores (`cpu_set_t`).
+    #[derive(Clone, Copy)]
+    pub struct Cores(libc::cpu_set_t);
+
+    // SAFETY (for the `CPU_*` calls below): they read or write bits of the set they are given,
+    // for a core below `CPU_SETSIZE`, which each caller checks; nothing else.
+    impl Cores {
+        pub fn contains(&self, core: usize) -> bool {
+            core < libc::CPU_SETSIZE as usize && unsafe { libc::CPU_ISSET(core, &self.0) }
+        }
+        pub fn remove(&mut self, core: usize) {
+            if core < libc::CPU_SETSIZE as usize {
+                unsafe { libc::CPU_CLR(core, &mut self.0) }
+            }
+        }
+        pub fn len(&self) -> usize {
+            (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| self.contains(c))
+                .count()
+        }
+    }
+
+    /// The calling thread's kernel id.
+    pub fn thread_id() -> i32 {
+        // SAFETY: gettid has no preconditions and cannot fail.
+        unsafe { libc::gettid() }
+    }
+
+    /// The core the calling thread runs on, if the system says.
+    pub fn current() -> Option<usize> {
+        // SAFETY: sched_getcpu has no preconditions.
+        usize::try_from(unsafe { libc::sched_getcpu() }).ok()
+    }
+
+    /// The cores thread `tid` may run on (0: the calling thread); `None` if the call fails.
+    pub fn affinity(tid: i32) -> Option<Cores> {
+        // SAFETY: `cpu_set_t` is a plain bit array, valid when zeroed; the call fills at most
+        // the size passed.
+        unsafe {
+            let mut set: libc::cpu_set_t = zeroed();
+            (libc::sched_getaffinity(tid, size_of::<libc::cpu_set_t>(), &mut set) == 0)
+                .then_some(Cores(set))
+        }
+    }
+
+    /// Lets thread `tid` run on any core the calling thread may run on except the one it runs
+    /// on now; the kernel moves `tid` at once if it is there. Nothing happens when `tid` is 0
+    /// (not started), when there is no other core, or when a call fails (the scheduler then
+    /// places the threads alone, which is only slower).
+    pub fn keep_apart(tid: i32) {
+        let (Some(here), Some(mut allowed)) = (current(), affinity(0)) else {
+            return;
+        };
+        if tid == 0 || !allowed.contains(here) {
+            return;
+        }
+        allowed.remove(here);
+        if allowed.len() > 0 {
+            // SAFETY: the set is valid and of the size passed; the call only reads it.
+            unsafe { libc::sched_setaffinity(tid, size_of::<libc::cpu_set_t>(), &allowed.0) };
+        }
+    }
+}
+
+/// Elsewhere the scheduler places the helper alone.
+#[cfg(not(target_os = "linux"))]
+mod cpus {
+    pub fn thread_id() -> i32 {
+        0
+    }
+    pub fn keep_apart(_tid: i32) {}
+}
+
 /// A lock that a panic elsewhere does not poison: every critical section here only moves a
 /// value in or out.
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -245,6 +338,34 @@ mod tests {
                 || (),
             );
             assert_eq!(a, k);
+        }
+    }
+
+    /// The helper may run anywhere the caller may except the core the caller posted from, and
+    /// its jobs run there; with a single core allowed, nothing changes.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn the_helper_is_moved_off_the_callers_core() {
+        let allowed = cpus::affinity(0).expect("the caller's affinity");
+        let mut helper = HelperThread::start().expect("a thread");
+        // The helper records its id as it starts; the first job may come before that.
+        helper.run_beside(|| (), || ());
+        let tid = helper.shared.helper_tid.load(SeqCst);
+        assert_ne!(tid, 0);
+        for _ in 0..50 {
+            let (job_core, ()) = helper.run_beside(cpus::current, || ());
+            let job_core = job_core.expect("the job's core");
+            let mask = cpus::affinity(tid).expect("the helper's affinity");
+            assert!(mask.contains(job_core), "the job ran on core {job_core}");
+            let left_out: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| allowed.contains(c) && !mask.contains(c))
+                .collect();
+            if allowed.len() < 2 {
+                assert!(left_out.is_empty() && mask.len() == allowed.len());
+            } else {
+                assert_eq!(left_out.len(), 1, "exactly the caller's core is left out");
+                assert_eq!(mask.len(), allowed.len() - 1);
+            }
         }
     }
 
