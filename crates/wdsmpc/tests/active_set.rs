@@ -89,6 +89,38 @@ fn the_hand_solved_qp_from_a_point_violating_a_hard_row() {
     assert_close("y", &out.y, &[1.0 / 6.0, 4.0 / 3.0, 0.0]);
 }
 
+/// The rows of [`hand_qp`] with `min ½‖z‖² − z₁ − 0.8 z₂ + ξ² + ξ`, from the point
+/// `(z₁, z₂, ξ) = (0, 1.5, 0)`, where the band `z₁ + z₂ ≤ 1` is exceeded (the slack starts
+/// `On`). By hand the optimum is at the kink: `z = (0.5, 0.5)`, `ξ = 0`, with multipliers
+/// `(0.2, 0.3, 0.7)`: `z₂ − 0.8 + y₁ = 0`, `z₁ − 1 + y₀ + y₁ = 0`, and `y₁ + y₂ = 1` (the
+/// slack's slope at zero) with `y₁` inside `[0, 1]`. The method reaches the kink from `On`
+/// and keeps the penalty's curvature there, so the band row's multiplier is read through the
+/// penalty's slope on it.
+#[test]
+fn a_slack_that_ends_at_its_kink_from_on() {
+    let rows = hand_qp_rows();
+    let constraints = Constraints::from_rows(
+        3,
+        &[
+            vec![(0, 1.0)],
+            vec![(0, 1.0), (1, 1.0), (2, -1.0)],
+            vec![(2, -1.0)],
+        ],
+    );
+    let solver = ActiveSetQp::new(2, 1, rows, constraints, QpSettings::default()).unwrap();
+    let (h, h_diag) = (Mat::identity(2), vec![2.0]);
+    let q = vec![0.0 - 1.0, 1.5 - 0.8, 1.0];
+    let b = vec![0.5, 1.0 - 1.5, 0.0];
+    let (out, elastic) = solver.solve_active_set(&h, &h_diag, &q, &b).unwrap();
+    assert!(!elastic);
+    assert_close("x", &out.x, &[0.5, -1.0, 0.0]);
+    assert_close("y", &out.y, &[0.2, 0.3, 0.7]);
+    // Two steps (the slack's bound joins: the kink; then the hard row, reached exactly) and
+    // the minimiser there. Read without the penalty's slope, the band row's multiplier would be −0.7: the
+    // row would leave and join again (five iterations, the same solution).
+    assert_eq!(out.iterations, 3);
+}
+
 #[test]
 fn the_dual_method_solves_the_hand_qp_from_either_point() {
     // The dual method needs no feasible point: the same solution from both.

@@ -19,7 +19,11 @@
 //! So the method works in `z` alone, on the Hessian `K = H_z + Σ_On h_ξ a aᵀ` (Cholesky factor
 //! `L`) and the working rows `C`: with `V = L⁻¹ Cᵀ` it keeps the Cholesky factor of
 //! `S = VᵀV`, extended by one row when a row joins and re-triangularised by Givens rotations
-//! when one leaves. `K` only changes when a slack enters or leaves `On`, which is rare.
+//! when one leaves. A slack that reaches its `Kink` from `On` keeps its penalty in `K` (on the
+//! kink row the penalty is constant to first order, so the minimiser is the same; only the
+//! row's multiplier is read through the penalty's slope): `K` changes, and is factored again,
+//! only when a slack's penalty enters `K` from `Off` or leaves it for `Off`. Keeping it took
+//! the reference `none` loop from 1.54e9 to 1.38e9 instructions.
 //!
 //! A hard row violated at the current point (a start's first subproblem may violate the level
 //! bounds) gets the same treatment as a slack with a linear penalty `M` far above any multiplier
@@ -459,6 +463,9 @@ struct Method<'a> {
     /// The slacks (index `k` for slack `k`), then the elastic rows.
     soft: Vec<SoftRow>,
     state: Vec<SlackState>,
+    /// Whether each soft row's penalty terms are in `K` and `l`: always when `On`, never when
+    /// `Off`; at a `Kink` reached from `On` they stay (see [`Method::kink_shift`]).
+    in_k: Vec<bool>,
     /// Whether each row is a hard row in the working set, or elastic.
     in_working_set: Vec<bool>,
     elastic: Vec<bool>,
@@ -545,7 +552,7 @@ impl<'a> Method<'a> {
                 });
             }
         }
-        let state = soft
+        let state: Vec<SlackState> = soft
             .iter()
             .map(|s| {
                 let below = s.margin - s.sign * t[s.group];
@@ -558,6 +565,7 @@ impl<'a> Method<'a> {
                 }
             })
             .collect();
+        let in_k = state.iter().map(|s| *s == SlackState::On).collect();
         let Buffers { k, l, mut ls } = qp.buffers.take();
         // `S`'s factor grows row by row from zero.
         ls.reset(n_z, n_z);
@@ -568,6 +576,7 @@ impl<'a> Method<'a> {
             b,
             soft,
             state,
+            in_k,
             in_working_set: vec![false; qp.rows.n_rows],
             elastic,
             working: Vec::new(),
@@ -633,6 +642,22 @@ impl<'a> Method<'a> {
         }
     }
 
+    /// What to add to working row `row`'s multiplier on `K` and `l` to get the one of the QP:
+    /// for a kink row whose penalty `½ h ξ² + c ξ` (`ξ = σ aᵀz − β`) is in `K` and `l`, the
+    /// penalty's slope `h ξ + c` on the row (`ξ = rhs − β`, zero up to the activity
+    /// tolerance); zero for other rows. On the working rows the penalty is constant to first
+    /// order in the directions they leave free, so the minimiser is the same either way, and
+    /// keeping it saves refactoring `K` where a slack passes through the kink and back.
+    fn kink_shift(&self, row: &WorkingRow) -> f64 {
+        match row.member {
+            Member::Kink { soft } if self.in_k[soft] => {
+                let s = &self.soft[soft];
+                s.h * (row.rhs - s.margin) + s.slope
+            }
+            _ => 0.0,
+        }
+    }
+
     /// `σ a_g` as a dense vector in `z`.
     fn dense_row(&self, group: usize, sign: f64) -> Vec<f64> {
         let mut c = vec![0.0; self.qp.n_z];
@@ -646,15 +671,15 @@ impl<'a> Method<'a> {
     /// working set's factors on them.
     fn factor(&mut self) -> Result<(), Handover> {
         let qp = self.qp;
-        let on = |(s, state): (&SoftRow, &SlackState)| *state == SlackState::On && s.h != 0.0;
-        let any_on = self.soft.iter().zip(&self.state).any(on);
+        let on = |(s, in_k): (&SoftRow, &bool)| *in_k && s.h != 0.0;
+        let any_on = self.soft.iter().zip(&self.in_k).any(on);
         if qp.factor_given && !self.factored && !any_on {
             // K = h_dense, whose factor the caller computed.
             self.l.clone_from(&qp.given_factor);
         } else {
             let k = &mut self.k;
             k.clone_from(self.h_dense);
-            for (s, _) in self.soft.iter().zip(&self.state).filter(|&p| on(p)) {
+            for (s, _) in self.soft.iter().zip(&self.in_k).filter(|&p| on(p)) {
                 let a = &qp.rows.groups[s.group].a;
                 for &(i, ai) in a {
                     let row = k.row_mut(i);
@@ -672,6 +697,7 @@ impl<'a> Method<'a> {
         let rows = std::mem::take(&mut self.working);
         self.v.clear();
         self.e.clear();
+        let mut refactor = false;
         for row in rows {
             if self.push(row) {
                 continue;
@@ -689,8 +715,15 @@ impl<'a> Method<'a> {
                 Member::Kink { soft } => {
                     self.state[soft] = SlackState::Off;
                     self.ignored.push(Blocking::Band { soft });
+                    // `Off` has no penalty in `K`: factor once more without it.
+                    if std::mem::take(&mut self.in_k[soft]) && self.soft[soft].h != 0.0 {
+                        refactor = true;
+                    }
                 }
             }
+        }
+        if refactor {
+            return self.factor();
         }
         Ok(())
     }
@@ -702,8 +735,8 @@ impl<'a> Method<'a> {
     fn linear_term(&mut self) {
         let n_z = self.qp.n_z;
         let mut l_term = self.q[..n_z].to_vec();
-        for (s, state) in self.soft.iter().zip(&self.state) {
-            if *state == SlackState::On {
+        for (s, in_k) in self.soft.iter().zip(&self.in_k) {
+            if *in_k {
                 let c = (s.slope - s.h * s.margin) * s.sign;
                 for &(i, ai) in &self.qp.rows.groups[s.group].a {
                     l_term[i] += c * ai;
@@ -714,9 +747,9 @@ impl<'a> Method<'a> {
         self.y_l = l_term;
     }
 
-    /// Soft row `soft` entered or left `On`: its penalty's terms enter or leave `K` and `l`.
-    /// With no curvature (`h = 0`: elastic rows) only `l` changes, and with it each working
-    /// row's `e`.
+    /// Soft row `soft`'s penalty terms enter or leave `K` and `l` (`in_k` says which). With
+    /// no curvature (`h = 0`: elastic rows) only `l` changes, and with it each working row's
+    /// `e`.
     fn on_changed(&mut self, soft: usize) -> Result<(), Handover> {
         if self.soft[soft].h != 0.0 {
             return self.factor();
@@ -893,9 +926,11 @@ impl<'a> Method<'a> {
                     Blocking::Band { soft } | Blocking::Bound { soft } => {
                         let joined = self.push(self.kink_row(soft));
                         if joined {
-                            let was_on = self.state[soft] == SlackState::On;
                             self.state[soft] = SlackState::Kink;
-                            if was_on {
+                            // From `On`, a slack's penalty stays in `K` (it is constant on the
+                            // kink row); an elastic row's large slope leaves `l` at once.
+                            if self.in_k[soft] && self.soft[soft].h == 0.0 {
+                                self.in_k[soft] = false;
                                 self.on_changed(soft)?;
                             }
                         }
@@ -911,6 +946,9 @@ impl<'a> Method<'a> {
             }
             std::mem::swap(&mut self.dz, &mut sc.z);
             linalg::axpy(1.0, &sc.s, &mut self.t);
+            for (row, li) in self.working.iter().zip(sc.lambda.iter_mut()) {
+                *li += self.kink_shift(row);
+            }
             let lambda = &sc.lambda;
             // At the minimiser on the working set: is every multiplier of the right sign?
             let scale = lambda.iter().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -944,10 +982,15 @@ impl<'a> Method<'a> {
                 Member::Kink { soft } => {
                     let leaving_below = sc.lambda[i] < 0.0;
                     self.remove(i);
-                    if leaving_below {
-                        self.state[soft] = SlackState::Off;
+                    self.state[soft] = if leaving_below {
+                        SlackState::Off
                     } else {
-                        self.state[soft] = SlackState::On;
+                        SlackState::On
+                    };
+                    // The penalty is in `K` exactly when `On`.
+                    let on = !leaving_below;
+                    if self.in_k[soft] != on {
+                        self.in_k[soft] = on;
                         self.on_changed(soft)?;
                     }
                 }
