@@ -17,7 +17,7 @@
 //! The junction balance holds exactly for every `w` by construction.
 
 use crate::blocking::BlockingMap;
-use crate::linalg::{self, Mat};
+use crate::linalg::{self, Mat, SparseRows};
 use crate::model::{JunctionBalance, PumpCurve, TankDynamics};
 use crate::mpc::{SlackPenalty, Weights};
 use crate::network::Network;
@@ -204,6 +204,11 @@ pub struct OcpStructure {
     pub gh: Mat,
     /// `Gd` (Np·nu × n_z), row `j·nu + i`.
     pub gd: Mat,
+    /// `Gu`, `Gh` and `Gd` by their nonzeros, for the products of every SQP iteration (the
+    /// same values as the dense ones'; `Gu` has a few nonzeros per row).
+    pub gu_rows: SparseRows,
+    pub gh_rows: SparseRows,
+    pub gd_rows: SparseRows,
     /// `2 (w_s GhᵀGh + w_Δ GdᵀGd)`: the exact Hessian of the quadratic parts (constant).
     pub h_quad: Mat,
     /// `2 w_Δ GdᵀGd`: the same without the level term, which the lifted QP carries on its
@@ -441,6 +446,9 @@ impl OcpStructure {
             safety_min: tanks.iter().map(|t| t.safety_min_m).collect(),
             safety_max: tanks.iter().map(|t| t.safety_max_m).collect(),
             level_ref: tanks.iter().map(|t| t.level_ref_m).collect(),
+            gu_rows: SparseRows::of(&gu),
+            gh_rows: SparseRows::of(&gh),
+            gd_rows: SparseRows::of(&gd),
             gu,
             gh,
             gd,
@@ -789,17 +797,17 @@ impl OcpStructure {
 impl OcpInstance {
     /// Inputs over the horizon (Np·nu, step-major).
     pub fn inputs(&self, s: &OcpStructure, w: &[f64]) -> Vec<f64> {
-        affine(&s.gu, &w[..s.n_z], &self.gu_off)
+        s.gu_rows.affine(&w[..s.n_z], &self.gu_off)
     }
 
     /// Predicted levels after each step (Np·nt, step-major).
     pub fn levels(&self, s: &OcpStructure, w: &[f64]) -> Vec<f64> {
-        affine(&s.gh, &w[..s.n_z], &self.gh_off)
+        s.gh_rows.affine(&w[..s.n_z], &self.gh_off)
     }
 
     fn pump_flow(&self, s: &OcpStructure, z: &[f64], step: usize, pump: &OcpPump) -> f64 {
         let r = step * s.n_inputs + pump.input;
-        linalg::dot(s.gu.row(r), z) + self.gu_off[r]
+        s.gu_rows.row_dot(r, z) + self.gu_off[r]
     }
 
     pub fn objective_parts(&self, s: &OcpStructure, w: &[f64]) -> ObjectiveParts {
@@ -817,7 +825,7 @@ impl OcpInstance {
             let e = h - s.level_ref[idx % s.n_tanks];
             parts.safety += s.weights.safety * e * e;
         }
-        let du = affine(&s.gd, z, &self.gd_off);
+        let du = s.gd_rows.affine(z, &self.gd_off);
         parts.smoothness = s.weights.smoothness * linalg::dot(&du, &du);
         for &xi in &w[s.n_z..] {
             parts.slack += s.slack.linear * xi + s.slack.quadratic * xi * xi;
@@ -839,21 +847,20 @@ impl OcpInstance {
                 for p in &s.pumps {
                     let q = self.pump_flow(s, z, j, p);
                     let d1 = p.curve.power_kw_extended(q, p.lo, p.hi).d1;
-                    linalg::axpy(
-                        self.econ_weight[j] * d1,
-                        s.gu.row(j * s.n_inputs + p.input),
-                        gz,
-                    );
+                    let scale = self.econ_weight[j] * d1;
+                    for &(c, v) in s.gu_rows.row(j * s.n_inputs + p.input) {
+                        gz[c] += scale * v;
+                    }
                 }
             }
             let mut e = self.levels(s, w);
             for (idx, v) in e.iter_mut().enumerate() {
                 *v = 2.0 * s.weights.safety * (*v - s.level_ref[idx % s.n_tanks]);
             }
-            linalg::axpy(1.0, &s.gh.tmul_vec(&e), gz);
-            let mut du = affine(&s.gd, z, &self.gd_off);
+            linalg::axpy(1.0, &s.gh_rows.tmul_vec(&e), gz);
+            let mut du = s.gd_rows.affine(z, &self.gd_off);
             du.iter_mut().for_each(|v| *v *= 2.0 * s.weights.smoothness);
-            linalg::axpy(1.0, &s.gd.tmul_vec(&du), gz);
+            linalg::axpy(1.0, &s.gd_rows.tmul_vec(&du), gz);
         }
         for i in s.n_z..s.n_w {
             g[i] = s.slack.linear + 2.0 * s.slack.quadratic * w[i];
@@ -905,10 +912,11 @@ impl OcpInstance {
                 } else {
                     continue;
                 };
-                let row = s.gu.row(j * s.n_inputs + p.input);
-                for (a, &ra) in row.iter().enumerate() {
-                    if ra != 0.0 {
-                        linalg::axpy(c * ra, row, target.row_mut(a));
+                let row = s.gu_rows.row(j * s.n_inputs + p.input);
+                for &(a, ra) in row {
+                    let (scale, target_row) = (c * ra, target.row_mut(a));
+                    for &(b, rb) in row {
+                        target_row[b] += scale * rb;
                     }
                 }
             }
@@ -943,12 +951,6 @@ impl OcpInstance {
         }
         w
     }
-}
-
-fn affine(m: &Mat, z: &[f64], off: &[f64]) -> Vec<f64> {
-    let mut out = m.mul_vec(z);
-    linalg::axpy(1.0, off, &mut out);
-    out
 }
 
 #[cfg(test)]
