@@ -690,7 +690,10 @@ mod tests {
         assert_eq!(sparse.tmul_vec(&y), m.tmul_vec(&y));
         for i in 0..rows {
             assert_eq!(sparse.row_dot(i, &x), dot(m.row(i), &x));
-            assert!(sparse.row(i).iter().all(|&(c, v)| v != 0.0 && m[(i, c)] == v));
+            assert!(sparse
+                .row(i)
+                .iter()
+                .all(|&(c, v)| v != 0.0 && m[(i, c)] == v));
         }
     }
 

@@ -461,6 +461,49 @@ impl OcpStructure {
         structure
     }
 
+    /// For each row, the row of the same bound one step later (the last step's rows: their
+    /// own), where there is one: what a row of the last plan stands for in the next step's
+    /// OCP, whose horizon begins one step later.
+    pub fn rows_one_step_later(&self) -> Vec<Option<usize>> {
+        let later = |step: usize| (step + 1).min(self.horizon - 1);
+        let key = |kind: &RowKind| -> (u8, usize, usize) {
+            match *kind {
+                RowKind::InputUpper { step, input } => (0, step, input),
+                RowKind::InputLower { step, input } => (1, step, input),
+                RowKind::LevelUpper { step, tank } => (2, step, tank),
+                RowKind::LevelLower { step, tank } => (3, step, tank),
+                RowKind::BandUpper { step, tank } => (4, step, tank),
+                RowKind::BandLower { step, tank } => (5, step, tank),
+                RowKind::SlackNonNegative { index } => (6, index, 0),
+            }
+        };
+        let index: std::collections::HashMap<_, usize> = self
+            .rows
+            .iter()
+            .enumerate()
+            .map(|(r, k)| (key(k), r))
+            .collect();
+        let per_side = self.horizon * self.n_tanks;
+        self.rows
+            .iter()
+            .map(|kind| {
+                let (tag, step, entity) = key(kind);
+                let wanted = if tag == 6 {
+                    let k = step - self.n_z;
+                    let (side, j, t) = (
+                        k / per_side,
+                        (k % per_side) / self.n_tanks,
+                        k % self.n_tanks,
+                    );
+                    (6, self.slack_index(side, later(j), t), 0)
+                } else {
+                    (tag, later(step), entity)
+                };
+                index.get(&wanted).copied()
+            })
+            .collect()
+    }
+
     /// Index in `w` of the lower (`side = 0`) or upper (`side = 1`) slack of tank `t` at step `j`.
     pub fn slack_index(&self, side: usize, step: usize, tank: usize) -> usize {
         self.n_z + side * self.n_tanks * self.horizon + step * self.n_tanks + tank

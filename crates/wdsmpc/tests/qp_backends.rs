@@ -124,6 +124,63 @@ fn row_groups_reproduce_the_constraint_matrix() {
     }
 }
 
+/// Each row's counterpart one step later bounds the same actuator or tank one step later (the
+/// last step's rows stand for themselves), and a slack's bound row that of the same slack one
+/// step later: what a solve's first QP takes from the last solve's working set.
+#[test]
+fn rows_one_step_later_bound_the_same_thing_a_step_later() {
+    use wdsmpc::ocp::RowKind;
+    let problem = Problem::reference();
+    for strategy in Strategy::ALL {
+        let mpc = controller(&problem, strategy, QpBackend::Clarabel);
+        let s = mpc.condensed().expect("condensed formulation");
+        let later = s.rows_one_step_later();
+        assert_eq!(later.len(), s.rows.len());
+        let next = |j: usize| (j + 1).min(s.horizon - 1);
+        let slack_step = |index: usize| {
+            let k = index - s.n_z;
+            let per_side = s.horizon * s.n_tanks;
+            (k / per_side, (k % per_side) / s.n_tanks, k % s.n_tanks)
+        };
+        for (r, kind) in s.rows.iter().enumerate() {
+            let r2 = later[r].unwrap_or_else(|| panic!("{strategy}: row {r} ({kind:?}) has none"));
+            let want = match *kind {
+                RowKind::InputUpper { step, input } => RowKind::InputUpper {
+                    step: next(step),
+                    input,
+                },
+                RowKind::InputLower { step, input } => RowKind::InputLower {
+                    step: next(step),
+                    input,
+                },
+                RowKind::LevelUpper { step, tank } => RowKind::LevelUpper {
+                    step: next(step),
+                    tank,
+                },
+                RowKind::LevelLower { step, tank } => RowKind::LevelLower {
+                    step: next(step),
+                    tank,
+                },
+                RowKind::BandUpper { step, tank } => RowKind::BandUpper {
+                    step: next(step),
+                    tank,
+                },
+                RowKind::BandLower { step, tank } => RowKind::BandLower {
+                    step: next(step),
+                    tank,
+                },
+                RowKind::SlackNonNegative { index } => {
+                    let (side, step, tank) = slack_step(index);
+                    RowKind::SlackNonNegative {
+                        index: s.slack_index(side, next(step), tank),
+                    }
+                }
+            };
+            assert_eq!(s.rows[r2], want, "{strategy}: row {r} ({kind:?})");
+        }
+    }
+}
+
 proptest! {
     #![proptest_config(common::proptest_config(48))]
 

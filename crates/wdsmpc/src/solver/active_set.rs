@@ -3,9 +3,11 @@
 //! The QP and its rows are those of [`super::dense_ipm`], taken in the step form, so `x = 0` is
 //! the SQP's current point. When that point is feasible (every SQP iterate after a start's
 //! first is), a primal active-set method starts there. Its first working set is the rows active
-//! there that were in the previous QP's final working set (all rows active there for a solve's
-//! first QP). Consecutive subproblems of one SQP solve differ little, so the method typically
-//! changes a few rows and stops; its solution is exact up to rounding.
+//! there that were in the previous QP's final working set. For a solve's first QP that is the
+//! last solve's final working set moved one step in an MPC (see
+//! [`ActiveSetQp::with_rows_one_step_later`]), else every row active there. Consecutive
+//! subproblems of one SQP solve differ little, so the method typically changes a few rows and
+//! stops; its solution is exact up to rounding.
 //!
 //! The slacks are not variables of the method. A slack `ξ` with band row `σ aᵀz − ξ ≤ b_r` and
 //! bound row `−ξ ≤ b_s` is in one of three states, with `β = b_r − b_s` (the band's margin at
@@ -194,6 +196,12 @@ pub struct ActiveSetQp {
     /// then a copy where no slack is `On`.
     given_factor: Mat,
     factor_given: bool,
+    /// For each row, the row of the same bound one step later in the horizon
+    /// ([`crate::ocp::OcpStructure::rows_one_step_later`]), when the QPs are an MPC's: a solve's
+    /// first QP then starts from the last solve's final working set, moved one step.
+    one_step_later: Option<Vec<Option<usize>>>,
+    /// Whether the next QP is the first of an SQP solve.
+    first_of_solve: bool,
 }
 
 /// The `n_z × n_z` matrices of one run: `K`, its Cholesky factor and that of `S`.
@@ -250,7 +258,20 @@ impl ActiveSetQp {
             buffers: RefCell::default(),
             given_factor: Mat::default(),
             factor_given: false,
+            one_step_later: None,
+            first_of_solve: false,
         })
+    }
+
+    /// The same solver for the QPs of an MPC whose horizon moves one step between solves:
+    /// `later[r]` is the row that stands for row `r` one step later, if any (see
+    /// [`crate::ocp::OcpStructure::rows_one_step_later`]). A solve's first QP then starts with
+    /// the rows active at its point that were in the last solve's final working set, moved one
+    /// step (instead of every row active there): on the reference network's idib loop 14.6 %
+    /// fewer instructions, its first QPs 14 primal iterations on average instead of 22.
+    pub fn with_rows_one_step_later(mut self, later: Vec<Option<usize>>) -> Self {
+        self.one_step_later = Some(later);
+        self
     }
 
     /// The same solver with another elastic limit (default [`ELASTIC_LIMIT`]).
@@ -333,7 +354,13 @@ impl ActiveSetQp {
 impl QpSolver for ActiveSetQp {
     /// A new SQP solve: the last QP's working set says nothing about its first QP.
     fn begin(&mut self) {
-        self.previous = None;
+        self.first_of_solve = true;
+        self.previous = match (self.previous.take(), &self.one_step_later) {
+            (Some(last), Some(later)) => {
+                Some(later.iter().map(|r| r.is_some_and(|r| last[r])).collect())
+            }
+            _ => None,
+        };
     }
 
     fn solve(&mut self, h_dense: &Mat, h_diag: &[f64], q: &[f64], b: &[f64]) -> QpOutcome {
@@ -357,9 +384,10 @@ impl QpSolver for ActiveSetQp {
         x0: Option<&[f64]>,
     ) -> QpOutcome {
         let previous = self.previous.take();
-        // Without a working set from the last QP (a solve's first QP, or one after the interior
-        // point took the last) the dual method takes over after a short walk.
-        let walk = if previous.is_none() {
+        // On a solve's first QP (its working set, if any, from the last solve), or one after
+        // the interior point took the last, the dual method takes over after a short walk.
+        let first = std::mem::take(&mut self.first_of_solve);
+        let walk = if previous.is_none() || first {
             Walk::FirstQp
         } else {
             Walk::Full

@@ -43,7 +43,10 @@ impl SqpWorkspace {
         let (constraints, qp) = (structure.constraints.clone(), settings.qp.clone());
         let dense: Option<Box<dyn QpSolver + Send>> = match backend {
             QpBackend::Dense => boxed(DenseIpm::new(n_z, n_xi, rows(), constraints, qp)),
-            QpBackend::ActiveSet => boxed(ActiveSetQp::new(n_z, n_xi, rows(), constraints, qp)),
+            QpBackend::ActiveSet => boxed(
+                ActiveSetQp::new(n_z, n_xi, rows(), constraints, qp)
+                    .map(|a| a.with_rows_one_step_later(structure.rows_one_step_later())),
+            ),
             _ => None,
         };
         let lifted = settings.qp.formulation != QpFormulation::Condensed && dense.is_none();
