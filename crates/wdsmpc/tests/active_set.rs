@@ -41,12 +41,8 @@ fn hand_qp_rows() -> RowGroups {
     }
 }
 
-/// `min ½‖z‖² − 2 z₁ − 2 z₂ + ξ² + ξ` s.t. `z₁ ≤ 0.5`, `z₁ + z₂ − ξ ≤ 1`, `ξ ≥ 0`, in the step
-/// form at the point `(z₁, z₂, ξ) = (z1_now, 0, 0)`. By hand: `z = (0.5, 2/3)`, `ξ = 1/6` (the
-/// band is exceeded), multipliers `(1/6, 4/3, 0)`: stationarity in `z₂` gives
-/// `z₂ − 2 + y₁ = 0` with `y₁ = 2ξ + 1`, and `ξ = z₁ + z₂ − 1`.
-fn hand_qp(z1_now: f64) -> (ActiveSetQp, Mat, Vec<f64>, Vec<f64>, Vec<f64>) {
-    let rows = hand_qp_rows();
+/// The active-set solver of the rows of [`hand_qp_rows`] (in `z₁, z₂, ξ`).
+fn hand_qp_solver() -> ActiveSetQp {
     let constraints = Constraints::from_rows(
         3,
         &[
@@ -55,7 +51,15 @@ fn hand_qp(z1_now: f64) -> (ActiveSetQp, Mat, Vec<f64>, Vec<f64>, Vec<f64>) {
             vec![(2, -1.0)],
         ],
     );
-    let solver = ActiveSetQp::new(2, 1, rows, constraints, QpSettings::default()).unwrap();
+    ActiveSetQp::new(2, 1, hand_qp_rows(), constraints, QpSettings::default()).unwrap()
+}
+
+/// `min ½‖z‖² − 2 z₁ − 2 z₂ + ξ² + ξ` s.t. `z₁ ≤ 0.5`, `z₁ + z₂ − ξ ≤ 1`, `ξ ≥ 0`, in the step
+/// form at the point `(z₁, z₂, ξ) = (z1_now, 0, 0)`. By hand: `z = (0.5, 2/3)`, `ξ = 1/6` (the
+/// band is exceeded), multipliers `(1/6, 4/3, 0)`: stationarity in `z₂` gives
+/// `z₂ − 2 + y₁ = 0` with `y₁ = 2ξ + 1`, and `ξ = z₁ + z₂ − 1`.
+fn hand_qp(z1_now: f64) -> (ActiveSetQp, Mat, Vec<f64>, Vec<f64>, Vec<f64>) {
+    let solver = hand_qp_solver();
     let h = Mat::identity(2);
     let h_diag = vec![2.0];
     // Gradient at the point and b − A·point.
@@ -98,16 +102,7 @@ fn the_hand_solved_qp_from_a_point_violating_a_hard_row() {
 /// penalty's slope on it.
 #[test]
 fn a_slack_that_ends_at_its_kink_from_on() {
-    let rows = hand_qp_rows();
-    let constraints = Constraints::from_rows(
-        3,
-        &[
-            vec![(0, 1.0)],
-            vec![(0, 1.0), (1, 1.0), (2, -1.0)],
-            vec![(2, -1.0)],
-        ],
-    );
-    let solver = ActiveSetQp::new(2, 1, rows, constraints, QpSettings::default()).unwrap();
+    let solver = hand_qp_solver();
     let (h, h_diag) = (Mat::identity(2), vec![2.0]);
     let q = vec![0.0 - 1.0, 1.5 - 0.8, 1.0];
     let b = vec![0.5, 1.0 - 1.5, 0.0];

@@ -129,7 +129,7 @@ fn row_groups_reproduce_the_constraint_matrix() {
 /// step later: what a solve's first QP takes from the last solve's working set.
 #[test]
 fn rows_one_step_later_bound_the_same_thing_a_step_later() {
-    use wdsmpc::ocp::RowKind;
+    use wdsmpc::ocp::RowKind::*;
     let problem = Problem::reference();
     for strategy in Strategy::ALL {
         let mpc = controller(&problem, strategy, QpBackend::Clarabel);
@@ -144,38 +144,19 @@ fn rows_one_step_later_bound_the_same_thing_a_step_later() {
         };
         for (r, kind) in s.rows.iter().enumerate() {
             let r2 = later[r].unwrap_or_else(|| panic!("{strategy}: row {r} ({kind:?}) has none"));
-            let want = match *kind {
-                RowKind::InputUpper { step, input } => RowKind::InputUpper {
-                    step: next(step),
-                    input,
-                },
-                RowKind::InputLower { step, input } => RowKind::InputLower {
-                    step: next(step),
-                    input,
-                },
-                RowKind::LevelUpper { step, tank } => RowKind::LevelUpper {
-                    step: next(step),
-                    tank,
-                },
-                RowKind::LevelLower { step, tank } => RowKind::LevelLower {
-                    step: next(step),
-                    tank,
-                },
-                RowKind::BandUpper { step, tank } => RowKind::BandUpper {
-                    step: next(step),
-                    tank,
-                },
-                RowKind::BandLower { step, tank } => RowKind::BandLower {
-                    step: next(step),
-                    tank,
-                },
-                RowKind::SlackNonNegative { index } => {
-                    let (side, step, tank) = slack_step(index);
-                    RowKind::SlackNonNegative {
-                        index: s.slack_index(side, next(step), tank),
-                    }
+            let mut want = *kind;
+            match &mut want {
+                InputUpper { step, .. }
+                | InputLower { step, .. }
+                | LevelUpper { step, .. }
+                | LevelLower { step, .. }
+                | BandUpper { step, .. }
+                | BandLower { step, .. } => *step = next(*step),
+                SlackNonNegative { index } => {
+                    let (side, step, tank) = slack_step(*index);
+                    *index = s.slack_index(side, next(step), tank);
                 }
-            };
+            }
             assert_eq!(s.rows[r2], want, "{strategy}: row {r} ({kind:?})");
         }
     }
