@@ -160,7 +160,7 @@ pub(crate) fn largest_fraction_from(
 }
 
 /// What a constraint row bounds.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum RowKind {
     InputUpper { step: usize, input: usize },
     InputLower { step: usize, input: usize },
@@ -465,43 +465,39 @@ impl OcpStructure {
     /// own), where there is one: what a row of the last plan stands for in the next step's
     /// OCP, whose horizon begins one step later.
     pub fn rows_one_step_later(&self) -> Vec<Option<usize>> {
+        let index: std::collections::HashMap<RowKind, usize> =
+            self.rows.iter().enumerate().map(|(r, k)| (*k, r)).collect();
         let later = |step: usize| (step + 1).min(self.horizon - 1);
-        let key = |kind: &RowKind| -> (u8, usize, usize) {
-            match *kind {
-                RowKind::InputUpper { step, input } => (0, step, input),
-                RowKind::InputLower { step, input } => (1, step, input),
-                RowKind::LevelUpper { step, tank } => (2, step, tank),
-                RowKind::LevelLower { step, tank } => (3, step, tank),
-                RowKind::BandUpper { step, tank } => (4, step, tank),
-                RowKind::BandLower { step, tank } => (5, step, tank),
-                RowKind::SlackNonNegative { index } => (6, index, 0),
-            }
-        };
-        let index: std::collections::HashMap<_, usize> = self
-            .rows
-            .iter()
-            .enumerate()
-            .map(|(r, k)| (key(k), r))
-            .collect();
-        let per_side = self.horizon * self.n_tanks;
         self.rows
             .iter()
-            .map(|kind| {
-                let (tag, step, entity) = key(kind);
-                let wanted = if tag == 6 {
-                    let k = step - self.n_z;
-                    let (side, j, t) = (
-                        k / per_side,
-                        (k % per_side) / self.n_tanks,
-                        k % self.n_tanks,
-                    );
-                    (6, self.slack_index(side, later(j), t), 0)
-                } else {
-                    (tag, later(step), entity)
-                };
+            .map(|&kind| {
+                let mut wanted = kind;
+                match &mut wanted {
+                    RowKind::InputUpper { step, .. }
+                    | RowKind::InputLower { step, .. }
+                    | RowKind::LevelUpper { step, .. }
+                    | RowKind::LevelLower { step, .. }
+                    | RowKind::BandUpper { step, .. }
+                    | RowKind::BandLower { step, .. } => *step = later(*step),
+                    RowKind::SlackNonNegative { index } => {
+                        let (side, step, tank) = self.slack_of_index(*index);
+                        *index = self.slack_index(side, later(step), tank);
+                    }
+                }
                 index.get(&wanted).copied()
             })
             .collect()
+    }
+
+    /// `(side, step, tank)` of the slack at index `index` of `w` (see [`Self::slack_index`]).
+    pub fn slack_of_index(&self, index: usize) -> (usize, usize, usize) {
+        let k = index - self.n_z;
+        let per_side = self.n_tanks * self.horizon;
+        (
+            k / per_side,
+            (k % per_side) / self.n_tanks,
+            k % self.n_tanks,
+        )
     }
 
     /// Index in `w` of the lower (`side = 0`) or upper (`side = 1`) slack of tank `t` at step `j`.

@@ -136,12 +136,15 @@ fn rows_one_step_later_bound_the_same_thing_a_step_later() {
         let s = mpc.condensed().expect("condensed formulation");
         let later = s.rows_one_step_later();
         assert_eq!(later.len(), s.rows.len());
+        for (side, step, tank) in (0..2)
+            .flat_map(|a| (0..s.horizon).flat_map(move |j| (0..s.n_tanks).map(move |t| (a, j, t))))
+        {
+            assert_eq!(
+                s.slack_of_index(s.slack_index(side, step, tank)),
+                (side, step, tank)
+            );
+        }
         let next = |j: usize| (j + 1).min(s.horizon - 1);
-        let slack_step = |index: usize| {
-            let k = index - s.n_z;
-            let per_side = s.horizon * s.n_tanks;
-            (k / per_side, (k % per_side) / s.n_tanks, k % s.n_tanks)
-        };
         for (r, kind) in s.rows.iter().enumerate() {
             let r2 = later[r].unwrap_or_else(|| panic!("{strategy}: row {r} ({kind:?}) has none"));
             let mut want = *kind;
@@ -153,7 +156,7 @@ fn rows_one_step_later_bound_the_same_thing_a_step_later() {
                 | BandUpper { step, .. }
                 | BandLower { step, .. } => *step = next(*step),
                 SlackNonNegative { index } => {
-                    let (side, step, tank) = slack_step(*index);
+                    let (side, step, tank) = s.slack_of_index(*index);
                     *index = s.slack_index(side, next(step), tank);
                 }
             }

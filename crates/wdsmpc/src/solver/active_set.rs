@@ -352,7 +352,8 @@ impl ActiveSetQp {
 }
 
 impl QpSolver for ActiveSetQp {
-    /// A new SQP solve: the last QP's working set says nothing about its first QP.
+    /// A new SQP solve: its first QP starts from the last solve's final working set moved one
+    /// step, given the rows one step later (else from every row active at its point).
     fn begin(&mut self) {
         self.first_of_solve = true;
         self.previous = match (self.previous.take(), &self.one_step_later) {
