@@ -220,7 +220,8 @@ mod cpus {
     pub struct Cores(libc::cpu_set_t);
 
     // SAFETY (for the `CPU_*` calls below): they read or write bits of the set they are given,
-    // for a core below `CPU_SETSIZE`, which each caller checks; nothing else.
+    // for a core below `CPU_SETSIZE`, which each caller checks (`CPU_COUNT` reads them all);
+    // nothing else.
     impl Cores {
         pub fn contains(&self, core: usize) -> bool {
             core < libc::CPU_SETSIZE as usize && unsafe { libc::CPU_ISSET(core, &self.0) }
@@ -231,9 +232,7 @@ mod cpus {
             }
         }
         pub fn len(&self) -> usize {
-            (0..libc::CPU_SETSIZE as usize)
-                .filter(|&c| self.contains(c))
-                .count()
+            unsafe { libc::CPU_COUNT(&self.0) as usize }
         }
     }
 
