@@ -172,78 +172,6 @@ impl std::ops::IndexMut<(usize, usize)> for Mat {
     }
 }
 
-/// A matrix by rows, each row its nonzeros in column order (compressed sparse rows): the
-/// condensed OCP's maps from inputs to flows, levels and input changes are mostly zeros. Its
-/// products sum the same terms in the same order as [`Mat`]'s, without the zero ones, so they
-/// give the same values (up to the sign of a zero).
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct SparseRows {
-    cols: usize,
-    /// Where each row's entries begin in `entries`, and one past the last row's end.
-    starts: Vec<usize>,
-    entries: Vec<(usize, f64)>,
-}
-
-impl SparseRows {
-    /// The nonzeros of `m`.
-    pub fn of(m: &Mat) -> Self {
-        let mut starts = Vec::with_capacity(m.rows() + 1);
-        let mut entries = Vec::new();
-        for i in 0..m.rows() {
-            starts.push(entries.len());
-            entries.extend(
-                m.row(i)
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, v)| **v != 0.0)
-                    .map(|(c, v)| (c, *v)),
-            );
-        }
-        starts.push(entries.len());
-        SparseRows {
-            cols: m.cols(),
-            starts,
-            entries,
-        }
-    }
-
-    pub fn rows(&self) -> usize {
-        self.starts.len() - 1
-    }
-
-    /// Row `i`'s nonzeros, `(column, value)` in column order.
-    pub fn row(&self, i: usize) -> &[(usize, f64)] {
-        &self.entries[self.starts[i]..self.starts[i + 1]]
-    }
-
-    /// `row_iᵀ x`.
-    pub fn row_dot(&self, i: usize, x: &[f64]) -> f64 {
-        self.row(i).iter().map(|&(c, v)| v * x[c]).sum()
-    }
-
-    /// `self · x + offset`.
-    pub fn affine(&self, x: &[f64], offset: &[f64]) -> Vec<f64> {
-        assert_eq!(x.len(), self.cols);
-        (0..self.rows())
-            .map(|i| self.row_dot(i, x) + offset[i])
-            .collect()
-    }
-
-    /// `selfᵀ · x`, row by row as [`Mat::tmul_vec`] sums it.
-    pub fn tmul_vec(&self, x: &[f64]) -> Vec<f64> {
-        assert_eq!(x.len(), self.rows());
-        let mut y = vec![0.0; self.cols];
-        for (i, &xi) in x.iter().enumerate() {
-            if xi != 0.0 {
-                for &(c, v) in self.row(i) {
-                    y[c] += xi * v;
-                }
-            }
-        }
-        y
-    }
-}
-
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
@@ -665,36 +593,6 @@ mod tests {
             }
         }
         m
-    }
-
-    #[test]
-    fn sparse_rows_give_the_dense_products_to_the_bit() {
-        // A lower-triangular pattern with holes, as `Gh` and `Gu` have.
-        let (rows, cols) = (9, 7);
-        let mut m = Mat::zeros(rows, cols);
-        for i in 0..rows {
-            for j in 0..cols.min(i + 1) {
-                if (i + 2 * j) % 3 != 0 {
-                    m[(i, j)] = ((i * 5 + j * 11) as f64 * 0.61).sin();
-                }
-            }
-        }
-        let sparse = SparseRows::of(&m);
-        assert_eq!(sparse.rows(), rows);
-        let x: Vec<f64> = (0..cols).map(|k| (k as f64 * 1.3).cos()).collect();
-        let y: Vec<f64> = (0..rows).map(|k| (k as f64 * 0.7).sin() - 0.2).collect();
-        let offset: Vec<f64> = (0..rows).map(|k| k as f64 * 0.1).collect();
-        let mut dense_affine = m.mul_vec(&x);
-        axpy(1.0, &offset, &mut dense_affine);
-        assert_eq!(sparse.affine(&x, &offset), dense_affine);
-        assert_eq!(sparse.tmul_vec(&y), m.tmul_vec(&y));
-        for i in 0..rows {
-            assert_eq!(sparse.row_dot(i, &x), dot(m.row(i), &x));
-            assert!(sparse
-                .row(i)
-                .iter()
-                .all(|&(c, v)| v != 0.0 && m[(i, c)] == v));
-        }
     }
 
     #[test]

@@ -17,11 +17,11 @@
 //! The junction balance holds exactly for every `w` by construction.
 
 use crate::blocking::BlockingMap;
-use crate::linalg::{self, Mat, SparseRows};
+use crate::linalg::{self, Mat};
 use crate::model::{JunctionBalance, PumpCurve, TankDynamics};
 use crate::mpc::{SlackPenalty, Weights};
 use crate::network::Network;
-use crate::solver::qp::Constraints;
+use crate::solver::qp::{Constraints, RowMajor};
 
 /// A pump as the OCP sees it: its input index, curve and flow range.
 #[derive(Clone, Debug)]
@@ -206,9 +206,9 @@ pub struct OcpStructure {
     pub gd: Mat,
     /// `Gu`, `Gh` and `Gd` by their nonzeros, for the products of every SQP iteration (the
     /// same values as the dense ones'; `Gu` has a few nonzeros per row).
-    pub gu_rows: SparseRows,
-    pub gh_rows: SparseRows,
-    pub gd_rows: SparseRows,
+    pub gu_rows: RowMajor,
+    pub gh_rows: RowMajor,
+    pub gd_rows: RowMajor,
     /// `2 (w_s GhᵀGh + w_Δ GdᵀGd)`: the exact Hessian of the quadratic parts (constant).
     pub h_quad: Mat,
     /// `2 w_Δ GdᵀGd`: the same without the level term, which the lifted QP carries on its
@@ -446,9 +446,9 @@ impl OcpStructure {
             safety_min: tanks.iter().map(|t| t.safety_min_m).collect(),
             safety_max: tanks.iter().map(|t| t.safety_max_m).collect(),
             level_ref: tanks.iter().map(|t| t.level_ref_m).collect(),
-            gu_rows: SparseRows::of(&gu),
-            gh_rows: SparseRows::of(&gh),
-            gd_rows: SparseRows::of(&gd),
+            gu_rows: RowMajor::of_dense(&gu),
+            gh_rows: RowMajor::of_dense(&gh),
+            gd_rows: RowMajor::of_dense(&gd),
             gu,
             gh,
             gd,
@@ -836,12 +836,12 @@ impl OcpStructure {
 impl OcpInstance {
     /// Inputs over the horizon (Np·nu, step-major).
     pub fn inputs(&self, s: &OcpStructure, w: &[f64]) -> Vec<f64> {
-        s.gu_rows.affine(&w[..s.n_z], &self.gu_off)
+        affine(&s.gu_rows, &w[..s.n_z], &self.gu_off)
     }
 
     /// Predicted levels after each step (Np·nt, step-major).
     pub fn levels(&self, s: &OcpStructure, w: &[f64]) -> Vec<f64> {
-        s.gh_rows.affine(&w[..s.n_z], &self.gh_off)
+        affine(&s.gh_rows, &w[..s.n_z], &self.gh_off)
     }
 
     fn pump_flow(&self, s: &OcpStructure, z: &[f64], step: usize, pump: &OcpPump) -> f64 {
@@ -864,7 +864,7 @@ impl OcpInstance {
             let e = h - s.level_ref[idx % s.n_tanks];
             parts.safety += s.weights.safety * e * e;
         }
-        let du = s.gd_rows.affine(z, &self.gd_off);
+        let du = affine(&s.gd_rows, z, &self.gd_off);
         parts.smoothness = s.weights.smoothness * linalg::dot(&du, &du);
         for &xi in &w[s.n_z..] {
             parts.slack += s.slack.linear * xi + s.slack.quadratic * xi * xi;
@@ -887,7 +887,8 @@ impl OcpInstance {
                     let q = self.pump_flow(s, z, j, p);
                     let d1 = p.curve.power_kw_extended(q, p.lo, p.hi).d1;
                     let scale = self.econ_weight[j] * d1;
-                    for &(c, v) in s.gu_rows.row(j * s.n_inputs + p.input) {
+                    let (cols, vals) = s.gu_rows.row(j * s.n_inputs + p.input);
+                    for (&c, v) in cols.iter().zip(vals) {
                         gz[c] += scale * v;
                     }
                 }
@@ -896,10 +897,10 @@ impl OcpInstance {
             for (idx, v) in e.iter_mut().enumerate() {
                 *v = 2.0 * s.weights.safety * (*v - s.level_ref[idx % s.n_tanks]);
             }
-            linalg::axpy(1.0, &s.gh_rows.tmul_vec(&e), gz);
-            let mut du = s.gd_rows.affine(z, &self.gd_off);
+            linalg::axpy(1.0, &transposed_times(&s.gh_rows, &e, s.n_z), gz);
+            let mut du = affine(&s.gd_rows, z, &self.gd_off);
             du.iter_mut().for_each(|v| *v *= 2.0 * s.weights.smoothness);
-            linalg::axpy(1.0, &s.gd_rows.tmul_vec(&du), gz);
+            linalg::axpy(1.0, &transposed_times(&s.gd_rows, &du, s.n_z), gz);
         }
         for i in s.n_z..s.n_w {
             g[i] = s.slack.linear + 2.0 * s.slack.quadratic * w[i];
@@ -951,10 +952,10 @@ impl OcpInstance {
                 } else {
                     continue;
                 };
-                let row = s.gu_rows.row(j * s.n_inputs + p.input);
-                for &(a, ra) in row {
+                let (cols, vals) = s.gu_rows.row(j * s.n_inputs + p.input);
+                for (&a, ra) in cols.iter().zip(vals) {
                     let (scale, target_row) = (c * ra, target.row_mut(a));
-                    for &(b, rb) in row {
+                    for (&b, rb) in cols.iter().zip(vals) {
                         target_row[b] += scale * rb;
                     }
                 }
@@ -990,6 +991,20 @@ impl OcpInstance {
         }
         w
     }
+}
+
+/// `m z + offset`.
+fn affine(m: &RowMajor, z: &[f64], offset: &[f64]) -> Vec<f64> {
+    let mut out = m.mul(z);
+    linalg::axpy(1.0, offset, &mut out);
+    out
+}
+
+/// `mᵀ x` (`n` columns).
+fn transposed_times(m: &RowMajor, x: &[f64], n: usize) -> Vec<f64> {
+    let mut out = vec![0.0; n];
+    m.tmul_add(x, &mut out);
+    out
 }
 
 #[cfg(test)]

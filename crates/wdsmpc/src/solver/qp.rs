@@ -115,6 +115,34 @@ impl RowMajor {
         out.clear();
         out.extend((0..self.n_rows()).map(|r| self.row_dot(r, x)));
     }
+
+    /// The nonzeros of the dense `m`. The products sum the same terms in the same order as
+    /// [`Mat::mul_vec`] and [`Mat::tmul_vec`] without the zero ones, so they give the same
+    /// values (up to the sign of a zero): the condensed OCP's maps from inputs to flows, levels
+    /// and input changes are mostly zeros.
+    pub fn of_dense(m: &Mat) -> Self {
+        let (mut start, mut col, mut val) = (vec![0], Vec::new(), Vec::new());
+        for i in 0..m.rows() {
+            for (c, &v) in m.row(i).iter().enumerate().filter(|(_, v)| **v != 0.0) {
+                col.push(c);
+                val.push(v);
+            }
+            start.push(col.len());
+        }
+        RowMajor { start, col, val }
+    }
+
+    /// `y += Aᵀ x`, row by row.
+    pub fn tmul_add(&self, x: &[f64], y: &mut [f64]) {
+        for (r, &xr) in x.iter().enumerate() {
+            if xr != 0.0 {
+                let (cols, vals) = self.row(r);
+                for (&c, v) in cols.iter().zip(vals) {
+                    y[c] += xr * v;
+                }
+            }
+        }
+    }
 }
 
 impl Constraints {
@@ -576,4 +604,36 @@ pub fn project_input(
     // Not clipped: clipping would break the balance; the interior point meets the bounds to
     // its tolerance.
     Some(balance.input(d, &out.x))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_of_a_dense_matrix_give_its_products_to_the_bit() {
+        // A lower-triangular pattern with holes, as the condensed OCP's `Gh` and `Gu` have.
+        let (rows, cols) = (9, 7);
+        let mut m = Mat::zeros(rows, cols);
+        for i in 0..rows {
+            for j in 0..cols.min(i + 1) {
+                if (i + 2 * j) % 3 != 0 {
+                    m[(i, j)] = ((i * 5 + j * 11) as f64 * 0.61).sin();
+                }
+            }
+        }
+        let sparse = RowMajor::of_dense(&m);
+        assert_eq!(sparse.n_rows(), rows);
+        let x: Vec<f64> = (0..cols).map(|k| (k as f64 * 1.3).cos()).collect();
+        let y: Vec<f64> = (0..rows).map(|k| (k as f64 * 0.7).sin() - 0.2).collect();
+        assert_eq!(sparse.mul(&x), m.mul_vec(&x));
+        let mut t = vec![0.0; cols];
+        sparse.tmul_add(&y, &mut t);
+        assert_eq!(t, m.tmul_vec(&y));
+        for i in 0..rows {
+            let (c, v) = sparse.row(i);
+            assert!(c.iter().zip(v).all(|(&c, &v)| v != 0.0 && m[(i, c)] == v));
+            assert_eq!(c.len(), m.row(i).iter().filter(|v| **v != 0.0).count());
+        }
+    }
 }
