@@ -32,8 +32,10 @@
 //! of the problem (an exact penalty), starting `On`; once the method ends with every such row
 //! `Off` or `Kink`, the solution is that of the QP itself. With more than [`ELASTIC_LIMIT`]
 //! violated rows the method begins at a feasible point the caller knows instead
-//! ([`QpSolver::solve_near`]: another start's point). Where there is none, or it too violates
-//! more, the dual active-set method ([`super::dual_active_set`]) solves the QP: it needs no
+//! ([`QpSolver::solve_near`]: another start's point; once such a point has not served, only
+//! every [`HINT_RETRY_EVERY`]-th QP tries one, see [`HintRecord`]). Where there is none, or it
+//! too violates more, the dual active-set method ([`super::dual_active_set`]) solves the QP: it
+//! needs no
 //! feasible point, and costs about a quarter of the interior point on the reference network's
 //! blocked QPs. It also takes over a solve's first QP once the method has spent
 //! [`FIRST_QP_ITERATIONS_PER_VARIABLE`] `· n_z` iterations on it. Only where it fails (`H` not
@@ -202,6 +204,42 @@ pub struct ActiveSetQp {
     one_step_later: Option<Vec<Option<usize>>>,
     /// Whether the next QP is the first of an SQP solve.
     first_of_solve: bool,
+    /// Whether another start's point served this solver's last first QP that needed one.
+    hint: HintRecord,
+}
+
+/// Whether another start's point served the last QP it was tried on ([`QpSolver::solve_near`]):
+/// once it has not, it is tried again only every [`HINT_RETRY_EVERY`]-th time and the dual
+/// method takes the QPs in between. From idib's hold start the walk from the warm start's point
+/// is mostly long, and handed to the dual method after it: trying it every 8th time took the
+/// reference idib loop from 0.401e9 to 0.367e9 instructions, dib 0.345e9 to 0.344e9, `none`
+/// and ib unchanged. (In a trial build whose idib loop took 0.395e9 without this, every 2nd,
+/// 3rd, 4th and 8th time and never again gave idib 0.371e9, 0.370e9, 0.366e9, 0.358e9 and
+/// 0.353e9, dib 0.334e9, 0.350e9, 0.339e9, 0.336e9 and 0.342e9 against 0.339e9.)
+#[derive(Clone, Copy, Debug, Default)]
+struct HintRecord {
+    failed: bool,
+    /// QPs that needed a point since it was last tried.
+    skipped: usize,
+}
+
+/// See [`HintRecord`].
+const HINT_RETRY_EVERY: usize = 8;
+
+impl HintRecord {
+    /// Whether to try the point on this QP (counts a skip when not).
+    fn worth_trying(&mut self) -> bool {
+        if self.failed && self.skipped + 1 < HINT_RETRY_EVERY {
+            self.skipped += 1;
+            return false;
+        }
+        true
+    }
+
+    fn tried(&mut self, served: bool) {
+        self.failed = !served;
+        self.skipped = 0;
+    }
 }
 
 /// The `n_z × n_z` matrices of one run: `K`, its Cholesky factor and that of `S`.
@@ -260,6 +298,7 @@ impl ActiveSetQp {
             factor_given: false,
             one_step_later: None,
             first_of_solve: false,
+            hint: HintRecord::default(),
         })
     }
 
@@ -397,8 +436,11 @@ impl QpSolver for ActiveSetQp {
         let mut result = self.run(h_dense, h_diag, q, b, current, walk);
         let mut from_hint = false;
         if let (Err(Handover::TooManyViolations), Some(x0)) = (&result, x0) {
-            from_hint = true;
-            result = self.run(h_dense, h_diag, q, b, StartAt::Point(x0), Walk::FirstQp);
+            if self.hint.worth_trying() {
+                from_hint = true;
+                result = self.run(h_dense, h_diag, q, b, StartAt::Point(x0), Walk::FirstQp);
+                self.hint.tried(result.is_ok());
+            }
         }
         let out = match result {
             Ok((out, elastic, working)) => {
@@ -1143,6 +1185,27 @@ fn delete_from_cholesky(ls: &mut Mat, n: usize, j: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn another_starts_point_that_failed_is_tried_again_every_eighth_time() {
+        let mut hint = HintRecord::default();
+        assert!(hint.worth_trying() && hint.worth_trying());
+        hint.tried(false);
+        let pattern: Vec<bool> = (0..2 * HINT_RETRY_EVERY)
+            .map(|_| {
+                let now = hint.worth_trying();
+                if now {
+                    hint.tried(false);
+                }
+                now
+            })
+            .collect();
+        let tries: Vec<usize> = (0..pattern.len()).filter(|&k| pattern[k]).collect();
+        assert_eq!(tries, [HINT_RETRY_EVERY - 1, 2 * HINT_RETRY_EVERY - 1]);
+        // Once it serves, it is tried every time.
+        hint.tried(true);
+        assert!((0..HINT_RETRY_EVERY).all(|_| hint.worth_trying()));
+    }
 
     #[test]
     fn deleting_a_row_and_column_matches_the_factor_of_the_smaller_matrix() {
