@@ -35,9 +35,8 @@
 //! ([`QpSolver::solve_near`]: another start's point; once such a point has not served, only
 //! every [`HINT_RETRY_EVERY`]-th QP tries one, see [`HintRecord`]). Where there is none, or it
 //! too violates more, the dual active-set method ([`super::dual_active_set`]) solves the QP: it
-//! needs no
-//! feasible point, and costs about a quarter of the interior point on the reference network's
-//! blocked QPs. It also takes over a solve's first QP once the method has spent
+//! needs no feasible point, and costs about a quarter of the interior point on the reference
+//! network's blocked QPs. It also takes over a solve's first QP once the method has spent
 //! [`FIRST_QP_ITERATIONS_PER_VARIABLE`] `· n_z` iterations on it. Only where it fails (`H` not
 //! positive definite, or an infeasible QP) does the interior point take such a QP.
 //!
