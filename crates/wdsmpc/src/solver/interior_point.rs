@@ -151,6 +151,12 @@ pub trait NewtonSystem {
     /// Whether trying the exact Hessian near the end pays on this system (for
     /// `exact_curvature = "auto"`).
     fn exact_curvature_pays(&self) -> bool;
+    /// `a_r dx` of the last solve's `dx` for each inequality row `r` (indexed `r − n_eq`) that
+    /// the solve computed on its way, where it did (the reduced system recovers each coupled
+    /// row's multiplier from it); the interior point computes the others itself.
+    fn inequality_row_products(&self) -> Option<&[f64]> {
+        None
+    }
 }
 
 impl NewtonSystem for SparseKkt {
@@ -579,7 +585,15 @@ fn newton_step(
     step.dx.extend_from_slice(&sol[..n]);
     step.dy.clear();
     step.dy.extend_from_slice(&sol[n..]);
-    rows_of_a.mul_into(&step.dx, adx);
+    // `a_r dx` on the inequality rows alone (the equality rows' steps in `s` are zero), taken
+    // from the solve where it computed them for a coupled row.
+    adx.clear();
+    adx.resize(n_eq, 0.0);
+    let known = kkt.inequality_row_products();
+    adx.extend((n_eq..m).map(|r| match known {
+        Some(products) if !condensed[r] && !products[r - n_eq].is_nan() => products[r - n_eq],
+        _ => rows_of_a.row_dot(r, &step.dx),
+    }));
     for r in (0..m).filter(|&r| condensed[r]) {
         step.dy[r] = weight[r] * (adx[r] - row_rhs[r]);
     }

@@ -130,6 +130,8 @@ struct Work {
     reduced_rhs: Vec<f64>,
     reduced_sol: Vec<f64>,
     per_block: Vec<f64>,
+    /// `a_r dx` per inequality row (`r − n_eq`), for the coupled rows.
+    row_products: Vec<f64>,
 }
 
 impl ReducedKkt {
@@ -441,11 +443,15 @@ impl ReducedKkt {
             }
         }
         // Step 1 back: the inequality rows' multipliers.
+        w.row_products.clear();
         for r in self.n_eq..self.rows.n_rows() {
             let t = self.terms[r];
             sol[n + r] = if t.coupled {
-                (self.rows.row_dot(r, sol) - rhs[n + r]) / t.diagonal
+                let product = self.rows.row_dot(r, sol);
+                w.row_products.push(product);
+                (product - rhs[n + r]) / t.diagonal
             } else {
+                w.row_products.push(f64::NAN);
                 -rhs[n + r] / t.diagonal
             };
         }
@@ -564,6 +570,10 @@ impl NewtonSystem for ReducedKkt {
     /// 3.82e9 → 3.32e9 instructions.
     fn exact_curvature_pays(&self) -> bool {
         true
+    }
+    /// The coupled rows' products from the last solve's step 1 back (`NaN` on a row left out).
+    fn inequality_row_products(&self) -> Option<&[f64]> {
+        Some(&self.work.row_products)
     }
 }
 
@@ -687,6 +697,46 @@ mod tests {
                 worst <= 1e-9 * scale,
                 "{tanks} tanks {strategy:?}: largest difference {worst:.3e} (scale {scale:.3e})"
             );
+        }
+    }
+
+    /// The products `a_r dx` the solve hands to the interior point are those of its solution on
+    /// every coupled inequality row (the same sums, so equal to the last bit), and `NaN` on the
+    /// rows left out of the system (the pump bounds).
+    #[test]
+    fn hands_over_the_row_products_of_its_solution() {
+        let s = structure(4, Strategy::Idib);
+        let p_values: Vec<f64> = (0..s.n_x)
+            .flat_map(|c| (s.p_colptr[c]..s.p_colptr[c + 1]).map(move |k| (c, k)))
+            .map(|(c, k)| if s.p_rowval[k] == c { 2.0 } else { 0.01 })
+            .collect();
+        let m = s.constraints.n_rows();
+        let term = |r: usize| RowTerm {
+            coupled: r < s.n_equalities || !s.pump_bound[r],
+            diagonal: if r < s.n_equalities { 0.0 } else { 0.5 },
+        };
+        let mut reduced = ReducedKkt::new(&s);
+        NewtonSystem::factor(&mut reduced, &p_values, &term).expect("factors");
+        let mut random = Stream(7);
+        let rhs: Vec<f64> = (0..s.n_x + m).map(|_| random.next() - 0.5).collect();
+        let sol = NewtonSystem::solve(&mut reduced, &rhs).expect("solves");
+        let products = reduced
+            .inequality_row_products()
+            .expect("the reduced system has them");
+        let rows = s.constraints.rows();
+        assert_eq!(products.len(), m - s.n_equalities);
+        assert!(s.pump_bound.iter().any(|&p| p), "some rows are left out");
+        for r in s.n_equalities..m {
+            let got = products[r - s.n_equalities];
+            if s.pump_bound[r] {
+                assert!(got.is_nan(), "row {r} is left out: {got}");
+            } else {
+                assert_eq!(
+                    got.to_bits(),
+                    rows.row_dot(r, &sol[..s.n_x]).to_bits(),
+                    "row {r}"
+                );
+            }
         }
     }
 
