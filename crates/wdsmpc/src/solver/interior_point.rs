@@ -151,9 +151,9 @@ pub trait NewtonSystem {
     /// Whether trying the exact Hessian near the end pays on this system (for
     /// `exact_curvature = "auto"`).
     fn exact_curvature_pays(&self) -> bool;
-    /// `a_r dx` of the last solve's `dx` for each inequality row `r` (indexed `r − n_eq`) that
-    /// the solve computed on its way, where it did (the reduced system recovers each coupled
-    /// row's multiplier from it); the interior point computes the others itself.
+    /// `a_r dx` of the last solve's `dx` for each inequality row `r` (indexed `r − n_eq`), as
+    /// the solve computed it on its way (the reduced system recovers each coupled row's
+    /// multiplier from it), `NaN` on a row it did not; the interior point computes those itself.
     fn inequality_row_products(&self) -> Option<&[f64]> {
         None
     }
@@ -589,11 +589,16 @@ fn newton_step(
     // from the solve where it computed them for a coupled row.
     adx.clear();
     adx.resize(n_eq, 0.0);
-    let known = kkt.inequality_row_products();
-    adx.extend((n_eq..m).map(|r| match known {
-        Some(products) if !condensed[r] && !products[r - n_eq].is_nan() => products[r - n_eq],
-        _ => rows_of_a.row_dot(r, &step.dx),
-    }));
+    match kkt.inequality_row_products() {
+        Some(known) => adx.extend(known.iter().zip(n_eq..).map(|(&product, r)| {
+            if product.is_nan() {
+                rows_of_a.row_dot(r, &step.dx)
+            } else {
+                product
+            }
+        })),
+        None => adx.extend((n_eq..m).map(|r| rows_of_a.row_dot(r, &step.dx))),
+    }
     for r in (0..m).filter(|&r| condensed[r]) {
         step.dy[r] = weight[r] * (adx[r] - row_rhs[r]);
     }

@@ -443,15 +443,15 @@ impl ReducedKkt {
             }
         }
         // Step 1 back: the inequality rows' multipliers.
-        w.row_products.clear();
-        for r in self.n_eq..self.rows.n_rows() {
+        w.row_products
+            .resize(self.rows.n_rows() - self.n_eq, f64::NAN);
+        for (r, product) in (self.n_eq..).zip(w.row_products.iter_mut()) {
             let t = self.terms[r];
             sol[n + r] = if t.coupled {
-                let product = self.rows.row_dot(r, sol);
-                w.row_products.push(product);
-                (product - rhs[n + r]) / t.diagonal
+                *product = self.rows.row_dot(r, sol);
+                (*product - rhs[n + r]) / t.diagonal
             } else {
-                w.row_products.push(f64::NAN);
+                *product = f64::NAN;
                 -rhs[n + r] / t.diagonal
             };
         }
