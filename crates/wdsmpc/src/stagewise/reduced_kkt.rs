@@ -549,8 +549,11 @@ impl NewtonSystem for ReducedKkt {
     }
 
     fn solve_into(&mut self, rhs: &[f64], sol: &mut Vec<f64>) -> bool {
-        sol.clear();
-        sol.resize(rhs.len(), 0.0);
+        // The solve writes every entry: a vector of the right length is not cleared first.
+        if sol.len() != rhs.len() {
+            sol.clear();
+            sol.resize(rhs.len(), 0.0);
+        }
         self.solve_once(rhs, sol);
         sol.iter().all(|v| v.is_finite())
     }
@@ -702,7 +705,8 @@ mod tests {
 
     /// The products `a_r dx` the solve hands to the interior point are those of its solution on
     /// every coupled inequality row (the same sums, so equal to the last bit), and `NaN` on the
-    /// rows left out of the system (the pump bounds).
+    /// rows left out of the system (the pump bounds); a solve into a used vector (not cleared
+    /// first) gives the same solution.
     #[test]
     fn hands_over_the_row_products_of_its_solution() {
         let s = structure(4, Strategy::Idib);
@@ -720,6 +724,13 @@ mod tests {
         let mut random = Stream(7);
         let rhs: Vec<f64> = (0..s.n_x + m).map(|_| random.next() - 0.5).collect();
         let sol = NewtonSystem::solve(&mut reduced, &rhs).expect("solves");
+        // A vector of the right length is not cleared first: the solve writes every entry.
+        let mut reused = vec![f64::NAN; rhs.len()];
+        assert!(NewtonSystem::solve_into(&mut reduced, &rhs, &mut reused));
+        assert!(reused
+            .iter()
+            .zip(&sol)
+            .all(|(a, b)| a.to_bits() == b.to_bits()));
         let products = reduced
             .inequality_row_products()
             .expect("the reduced system has them");
