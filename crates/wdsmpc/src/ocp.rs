@@ -216,6 +216,8 @@ pub struct OcpStructure {
     pub h_quad_inputs: Mat,
     pub constraints: Constraints,
     pub rows: Vec<RowKind>,
+    /// The rows of `constraints` by group ([`Self::row_groups`]), for `A w`.
+    pub groups: RowGroups,
 }
 
 /// One row of a [`RowGroup`]: `sign · a·z − ξ_slack ≤ b_row` (without `ξ` when `slack` is
@@ -456,9 +458,38 @@ impl OcpStructure {
             h_quad_inputs,
             constraints: Constraints::from_rows(0, &[]),
             rows: Vec::new(),
+            groups: RowGroups {
+                n_rows: 0,
+                groups: Vec::new(),
+                slack_bounds: Vec::new(),
+            },
         };
         structure.build_constraints();
+        structure.groups = structure.row_groups();
         structure
+    }
+
+    /// `A w`, one product `a_g · z` per group and from it each member row (`sign · a_g·z − ξ`):
+    /// a row's entries are its group's `a` times its sign, in the same column order, so each
+    /// value is the sum [`Constraints::mul`] forms (up to the sign of a zero), with a quarter
+    /// of the products on the level rows (four rows share each tank's group).
+    pub fn row_values(&self, w: &[f64]) -> Vec<f64> {
+        let (z, xi) = w.split_at(self.n_z);
+        let mut out = vec![0.0; self.groups.n_rows];
+        for group in &self.groups.groups {
+            let value = group.dot(z);
+            for m in &group.members {
+                let row = if m.sign < 0.0 { -value } else { value };
+                out[m.row] = match m.slack {
+                    Some(k) => row - xi[k],
+                    None => row,
+                };
+            }
+        }
+        for &(row, k) in &self.groups.slack_bounds {
+            out[row] = -xi[k];
+        }
+        out
     }
 
     /// For each row, the row of the same bound one step later (the last step's rows: their

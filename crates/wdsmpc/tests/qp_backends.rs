@@ -95,31 +95,26 @@ fn compare(s: &OcpStructure, inst: &OcpInstance, w: &[f64], q_scale: f64) -> Com
     }
 }
 
+/// The row groups reproduce `A`: `A w` by groups (what the condensed SQP uses) is the
+/// column-wise product to the last bit (`==`, so a zero's sign aside), at points with every
+/// kind of entry nonzero.
 #[test]
 fn row_groups_reproduce_the_constraint_matrix() {
     let problem = Problem::reference();
     for strategy in Strategy::ALL {
         let mpc = controller(&problem, strategy, QpBackend::Clarabel);
         let s = mpc.condensed().expect("condensed formulation");
-        let groups = s.row_groups();
-        assert_eq!(groups.n_rows, s.constraints.n_rows());
-        let x: Vec<f64> = (0..s.n_w).map(|i| (i as f64 * 0.37).sin() * 10.0).collect();
-        let mut by_groups = vec![f64::NAN; groups.n_rows];
-        for g in &groups.groups {
-            let t: f64 = g.a.iter().map(|&(c, v)| v * x[c]).sum();
-            for m in &g.members {
-                by_groups[m.row] = m.sign * t - m.slack.map_or(0.0, |k| x[s.n_z + k]);
+        assert_eq!(s.groups, s.row_groups());
+        assert_eq!(s.groups.n_rows, s.constraints.n_rows());
+        for scale in [10.0, 1e-3] {
+            let x: Vec<f64> = (0..s.n_w)
+                .map(|i| (i as f64 * 0.37).sin() * scale)
+                .collect();
+            let direct = s.constraints.mul(&x);
+            let by_groups = s.row_values(&x);
+            for (r, (a, b)) in direct.iter().zip(&by_groups).enumerate() {
+                assert!(a == b, "{strategy} row {r}: {a:e} vs {b:e}");
             }
-        }
-        for &(row, k) in &groups.slack_bounds {
-            by_groups[row] = -x[s.n_z + k];
-        }
-        let direct = s.constraints.mul(&x);
-        for (r, (a, b)) in direct.iter().zip(&by_groups).enumerate() {
-            assert!(
-                (a - b).abs() <= 1e-9 * (1.0 + a.abs()),
-                "{strategy} row {r}: {a} vs {b}"
-            );
         }
     }
 }

@@ -100,6 +100,10 @@ impl SqpProblem for CondensedSqp<'_> {
     fn begin(&mut self) {
         self.ws.qp.begin();
     }
+    /// `A w` by the structure's row groups (the same values as `Constraints::mul`).
+    fn row_values(&self, w: &[f64]) -> Vec<f64> {
+        self.s.row_values(w)
+    }
     fn rows(&self) -> (&Constraints, &[f64], usize) {
         (&self.s.constraints, &self.inst.b, 0)
     }

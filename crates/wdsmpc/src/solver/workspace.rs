@@ -39,7 +39,7 @@ impl SqpWorkspace {
         // row, which `OcpStructure::row_groups` never produces (tests/qp_backends.rs checks the
         // groups against `A`); Clarabel takes the QP should that ever change.
         let (n_z, n_xi) = (structure.n_z, structure.n_w - structure.n_z);
-        let rows = || structure.row_groups();
+        let rows = || structure.groups.clone();
         let (constraints, qp) = (structure.constraints.clone(), settings.qp.clone());
         let dense: Option<Box<dyn QpSolver + Send>> = match backend {
             QpBackend::Dense => boxed(DenseIpm::new(n_z, n_xi, rows(), constraints, qp)),
