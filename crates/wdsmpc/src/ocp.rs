@@ -239,7 +239,7 @@ pub struct RowGroup {
 }
 
 /// The rows of `A` by group, for solvers that exploit them (see [`OcpStructure::row_groups`]).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct RowGroups {
     pub n_rows: usize,
     pub groups: Vec<RowGroup>,
@@ -458,11 +458,7 @@ impl OcpStructure {
             h_quad_inputs,
             constraints: Constraints::from_rows(0, &[]),
             rows: Vec::new(),
-            groups: RowGroups {
-                n_rows: 0,
-                groups: Vec::new(),
-                slack_bounds: Vec::new(),
-            },
+            groups: RowGroups::default(),
         };
         structure.build_constraints();
         structure.groups = structure.row_groups();

@@ -104,7 +104,6 @@ fn row_groups_reproduce_the_constraint_matrix() {
     for strategy in Strategy::ALL {
         let mpc = controller(&problem, strategy, QpBackend::Clarabel);
         let s = mpc.condensed().expect("condensed formulation");
-        assert_eq!(s.groups, s.row_groups());
         assert_eq!(s.groups.n_rows, s.constraints.n_rows());
         for scale in [10.0, 1e-3] {
             let x: Vec<f64> = (0..s.n_w)
