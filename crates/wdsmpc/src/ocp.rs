@@ -218,6 +218,8 @@ pub struct OcpStructure {
     pub rows: Vec<RowKind>,
     /// The rows of `constraints` by group ([`Self::row_groups`]), for `A w`.
     pub groups: RowGroups,
+    /// `constraints` row by row, for `Aᵀ y` over the rows with a multiplier.
+    pub a_rows: RowMajor,
 }
 
 /// One row of a [`RowGroup`]: `sign · a·z − ξ_slack ≤ b_row` (without `ξ` when `slack` is
@@ -459,10 +461,22 @@ impl OcpStructure {
             constraints: Constraints::from_rows(0, &[]),
             rows: Vec::new(),
             groups: RowGroups::default(),
+            a_rows: RowMajor::of_dense(&Mat::zeros(0, 0)),
         };
         structure.build_constraints();
         structure.groups = structure.row_groups();
+        structure.a_rows = structure.constraints.rows();
         structure
+    }
+
+    /// `Aᵀ y`, from the rows whose multiplier is not zero, each added in row order: in every
+    /// column the terms of [`Constraints::tmul`] in its order, without its zero ones, so the
+    /// same values (up to the sign of a zero). A QP's multipliers are zero off its working
+    /// set, so most rows are passed over.
+    pub fn transposed_rows_times(&self, y: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; self.n_w];
+        self.a_rows.tmul_add(y, &mut out);
+        out
     }
 
     /// `A w`, one product `a_g · z` per group and from it each member row (`sign · a_g·z − ξ`):

@@ -97,7 +97,8 @@ fn compare(s: &OcpStructure, inst: &OcpInstance, w: &[f64], q_scale: f64) -> Com
 
 /// The row groups reproduce `A`: `A w` by groups (what the condensed SQP uses) is the
 /// column-wise product to the last bit (`==`, so a zero's sign aside), at points with every
-/// kind of entry nonzero.
+/// kind of entry nonzero; and `Aᵀ y` row by row over the rows with a multiplier is the
+/// column-wise `Aᵀ y` to the last bit.
 #[test]
 fn row_groups_reproduce_the_constraint_matrix() {
     let problem = Problem::reference();
@@ -113,6 +114,22 @@ fn row_groups_reproduce_the_constraint_matrix() {
             let by_groups = s.row_values(&x);
             for (r, (a, b)) in direct.iter().zip(&by_groups).enumerate() {
                 assert!(a == b, "{strategy} row {r}: {a:e} vs {b:e}");
+            }
+            // Multipliers on every third row, as on a working set.
+            let y: Vec<f64> = (0..s.constraints.n_rows())
+                .map(|r| {
+                    if r % 3 == 0 {
+                        (r as f64 * 0.71).cos().abs() * scale
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let direct = s.constraints.tmul(&y);
+            let by_rows = s.transposed_rows_times(&y);
+            assert_eq!(direct.len(), by_rows.len());
+            for (c, (a, b)) in direct.iter().zip(&by_rows).enumerate() {
+                assert!(a == b, "{strategy} column {c}: {a:e} vs {b:e}");
             }
         }
     }

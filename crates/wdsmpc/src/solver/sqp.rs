@@ -104,6 +104,12 @@ impl SqpProblem for CondensedSqp<'_> {
     fn row_values(&self, w: &[f64]) -> Vec<f64> {
         self.s.row_values(w)
     }
+    /// With `Aᵀ y` over the rows with a multiplier (the same values as `Constraints::tmul`).
+    fn kkt_residuals_of(&self, ax: &[f64], g: &[f64], y: &[f64]) -> KktResiduals {
+        let b = &self.inst.b;
+        let r: Vec<f64> = ax.iter().zip(b).map(|(ax, b)| ax - b).collect();
+        KktResiduals::of(g, &self.s.transposed_rows_times(y), &r, y, 0, b)
+    }
     fn rows(&self) -> (&Constraints, &[f64], usize) {
         (&self.s.constraints, &self.inst.b, 0)
     }
