@@ -63,9 +63,13 @@ pub trait SqpProblem {
     }
     /// [`Self::kkt_residuals_at`] from the row values `ax = A x`.
     fn kkt_residuals_of(&self, ax: &[f64], g: &[f64], y: &[f64]) -> KktResiduals {
-        let (a, b, n_eq) = self.rows();
+        let (_, b, n_eq) = self.rows();
         let r: Vec<f64> = ax.iter().zip(b).map(|(ax, b)| ax - b).collect();
-        KktResiduals::of(g, &a.tmul(y), &r, y, n_eq, b)
+        KktResiduals::of(g, &self.rows_transposed_times(y), &r, y, n_eq, b)
+    }
+    /// `Aᵀ y`.
+    fn rows_transposed_times(&self, y: &[f64]) -> Vec<f64> {
+        self.rows().0.tmul(y)
     }
     /// The largest step `α ≥ 1` along `d` from `x` that stays feasible (see [`max_step_of`]).
     fn max_step(&self, x: &[f64], d: &[f64]) -> f64 {
@@ -104,11 +108,9 @@ impl SqpProblem for CondensedSqp<'_> {
     fn row_values(&self, w: &[f64]) -> Vec<f64> {
         self.s.row_values(w)
     }
-    /// With `Aᵀ y` over the rows with a multiplier (the same values as `Constraints::tmul`).
-    fn kkt_residuals_of(&self, ax: &[f64], g: &[f64], y: &[f64]) -> KktResiduals {
-        let b = &self.inst.b;
-        let r: Vec<f64> = ax.iter().zip(b).map(|(ax, b)| ax - b).collect();
-        KktResiduals::of(g, &self.s.transposed_rows_times(y), &r, y, 0, b)
+    /// Over the rows with a multiplier (the same values as `Constraints::tmul`).
+    fn rows_transposed_times(&self, y: &[f64]) -> Vec<f64> {
+        self.s.transposed_rows_times(y)
     }
     fn rows(&self) -> (&Constraints, &[f64], usize) {
         (&self.s.constraints, &self.inst.b, 0)
