@@ -216,7 +216,7 @@ pub struct OcpStructure {
     pub h_quad_inputs: Mat,
     pub constraints: Constraints,
     pub rows: Vec<RowKind>,
-    /// The rows of `constraints` by group ([`Self::row_groups`]), for `A w`.
+    /// The rows of `constraints` by group (see [`RowGroups`]), for `A w` and the QP backends.
     pub groups: RowGroups,
     /// `constraints` row by row, for `Aᵀ y` over the rows with a multiplier.
     pub a_rows: RowMajor,
@@ -240,7 +240,7 @@ pub struct RowGroup {
     pub members: Vec<GroupMember>,
 }
 
-/// The rows of `A` by group, for solvers that exploit them (see [`OcpStructure::row_groups`]).
+/// The rows of `A` by group, for solvers that exploit them (see [`OcpStructure::groups`]).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RowGroups {
     pub n_rows: usize,
@@ -713,8 +713,8 @@ impl OcpStructure {
     }
 
     /// The rows of [`Self::constraints`] grouped by their vector in `z` (see [`RowGroups`]):
-    /// every row is a member of one group or a slack bound.
-    pub fn row_groups(&self) -> RowGroups {
+    /// every row is a member of one group or a slack bound. Built once, into [`Self::groups`].
+    fn row_groups(&self) -> RowGroups {
         let sparse = |m: &Mat, r: usize| -> Vec<(usize, f64)> {
             m.row(r)
                 .iter()

@@ -323,7 +323,7 @@ proptest! {
         let inst = s.instance(data.clone());
         let n_xi = s.n_w - s.n_z;
         let new_solver = || {
-            ActiveSetQp::new(s.n_z, n_xi, s.row_groups(), s.constraints.clone(), QpSettings::default())
+            ActiveSetQp::new(s.n_z, n_xi, s.groups.clone(), s.constraints.clone(), QpSettings::default())
                 .unwrap()
         };
         let solver = new_solver().with_elastic_limit(usize::MAX);
@@ -358,7 +358,7 @@ proptest! {
         }
         check_against_clarabel(s, &first, &out).map_err(|e| label("first QP", e))?;
         // The dual method needs no feasible point: from the hold start itself, always right.
-        let mut dual = DualActiveSet::new(s.n_z, n_xi, &s.row_groups()).unwrap();
+        let mut dual = DualActiveSet::new(s.n_z, n_xi, &s.groups).unwrap();
         let l_first = wdsmpc::linalg::cholesky(&first.0).expect("convex QP");
         let by_dual = dual
             .solve(&l_first, &first.1, &first.2, &first.3)
@@ -372,7 +372,7 @@ proptest! {
         prop_assert_eq!(&again.x, &out.x);
         prop_assert_eq!(&again.y, &out.y);
         let mut ipm = DenseIpm::new(
-            s.n_z, n_xi, s.row_groups(), s.constraints.clone(), QpSettings::default(),
+            s.n_z, n_xi, s.groups.clone(), s.constraints.clone(), QpSettings::default(),
         )
         .unwrap();
         let step = ipm.solve(&first.0, &first.1, &first.2, &first.3);

@@ -46,7 +46,7 @@ fn compare(s: &OcpStructure, inst: &OcpInstance, w: &[f64], q_scale: f64) -> Com
     let mut dense = DenseIpm::new(
         s.n_z,
         s.n_w - s.n_z,
-        s.row_groups(),
+        s.groups.clone(),
         s.constraints.clone(),
         settings,
     )

@@ -90,7 +90,7 @@ fn both_qps(s: &OcpStructure, inst: &OcpInstance, w: &[f64]) -> Agreement {
     let mut condensed = DenseIpm::new(
         s.n_z,
         s.n_w - s.n_z,
-        s.row_groups(),
+        s.groups.clone(),
         s.constraints.clone(),
         settings.clone(),
     )

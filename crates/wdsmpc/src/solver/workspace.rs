@@ -36,7 +36,7 @@ impl SqpWorkspace {
             chosen => chosen,
         };
         // `DenseIpm::new` only fails when a slack is not in exactly one group row and one bound
-        // row, which `OcpStructure::row_groups` never produces (tests/qp_backends.rs checks the
+        // row, which `OcpStructure::groups` never holds (tests/qp_backends.rs checks the
         // groups against `A`); Clarabel takes the QP should that ever change.
         let (n_z, n_xi) = (structure.n_z, structure.n_w - structure.n_z);
         let rows = || structure.groups.clone();
