@@ -86,6 +86,12 @@ pub struct DualActiveSet {
     /// `J` (`n × n`, column-major) and `R` (column-major, upper triangle of `n × n`).
     j: Vec<f64>,
     r: Vec<f64>,
+    /// Per column of `J`, a range `lo..hi` of rows outside which it is zero. `J` starts
+    /// block-diagonal (a slack's column has one entry, a `z` column none in the slack rows),
+    /// and the rotations mostly mix `z` columns, so most columns stay short: the products and
+    /// rotations pass over their ranges only. The entries skipped are exact zeros, so every
+    /// sum and rotation gives the values it gives over the whole column.
+    support: Vec<(usize, usize)>,
 }
 
 impl DualActiveSet {
@@ -135,6 +141,7 @@ impl DualActiveSet {
             slack_bound_rows,
             j: Vec::new(),
             r: Vec::new(),
+            support: Vec::new(),
         })
     }
 
@@ -189,8 +196,9 @@ impl DualActiveSet {
             limit: 3 * (self.rows.len() + n) + 50,
         };
         for col in 0..n {
-            let w = linalg::dot(self.col(col), &q_m);
-            linalg::axpy(-w, self.col(col), &mut st.x);
+            let (lo, hi) = self.support[col];
+            let w = linalg::dot(self.col(col), &q_m[lo..hi]);
+            linalg::axpy(-w, self.col(col), &mut st.x[lo..hi]);
         }
         // The slack bounds violated at the start join first, in slack order: each meets one
         // free column of `J` (its slack's), so it joins without rotation and moves its slack
@@ -286,7 +294,8 @@ impl DualActiveSet {
             for (col, &dc) in st.d.iter().enumerate().skip(k) {
                 if dc != 0.0 {
                     free_norm2 += dc * dc;
-                    linalg::axpy(dc, self.col(col), &mut st.step);
+                    let (lo, hi) = self.support[col];
+                    linalg::axpy(dc, self.col(col), &mut st.step[lo..hi]);
                 }
             }
             self.r_solve(&st.d[..k], &mut st.dual_step);
@@ -336,10 +345,11 @@ impl DualActiveSet {
         }
     }
 
-    /// Column `col` of `J`.
+    /// Column `col` of `J` over its range (`support[col]`).
     fn col(&self, col: usize) -> &[f64] {
         let n = self.n_z + self.n_xi;
-        &self.j[col * n..(col + 1) * n]
+        let (lo, hi) = self.support[col];
+        &self.j[col * n + lo..col * n + hi]
     }
 
     /// `J = L⁻ᵀ` for `L = blockdiag(diag(√h_ξ), L_z)` (the method's order), and `R` empty.
@@ -353,9 +363,12 @@ impl DualActiveSet {
         self.j.resize(n * n, 0.0);
         // Each column of `R` is written when its row joins, before it is read: no zeroing.
         self.r.resize(n * n, 0.0);
+        self.support.clear();
         for (k, &h) in h_diag.iter().enumerate() {
             self.j[k * n + k] = 1.0 / h.sqrt();
+            self.support.push((k, k + 1));
         }
+        self.support.extend((0..n_z).map(|c| (n_xi, n_xi + c + 1)));
         // Column c of L_z⁻ᵀ solves L_zᵀ v = e_c: v is zero below c.
         for c in 0..n_z {
             let col = &mut self.j[(n_xi + c) * n + n_xi..(n_xi + c + 1) * n];
@@ -368,13 +381,33 @@ impl DualActiveSet {
         Ok(())
     }
 
-    /// `d = Jᵀ n_p` for the GI normal `n_p = −a_p`.
+    /// `d = Jᵀ n_p` for the GI normal `n_p = −a_p`, each entry over its column's range (in
+    /// the order of [`Self::for_each_entry`], the terms outside being zero).
     fn normal_image(&self, p: usize, d: &mut [f64]) {
         let n = self.n_z + self.n_xi;
+        let (group, sign, slack) = match self.rows[p] {
+            Row::Group { group, sign, slack } => (Some(group), sign, slack),
+            Row::SlackBound { slack } => (None, 1.0, Some(slack)),
+        };
+        let z_entries: &[(usize, f64)] = match group {
+            Some(g) => &self.row_groups.groups[g].a,
+            None => &[],
+        };
         for (col, dc) in d.iter_mut().enumerate() {
+            let (lo, hi) = self.support[col];
             let c = &self.j[col * n..(col + 1) * n];
             let mut s = 0.0;
-            self.for_each_entry(p, |i, v| s -= v * c[i]);
+            if hi > self.n_xi {
+                for &(i, v) in z_entries {
+                    let i = self.n_xi + i;
+                    if (lo..hi).contains(&i) {
+                        s -= sign * v * c[i];
+                    }
+                }
+            }
+            if let Some(k) = slack.filter(|k| (lo..hi).contains(k)) {
+                s -= -c[k];
+            }
             *dc = s;
         }
     }
@@ -447,12 +480,17 @@ impl DualActiveSet {
         }
     }
 
-    /// Columns `a`, `b` of `J` become `c J_a + s J_b` and `−s J_a + c J_b`.
+    /// Columns `a`, `b` of `J` become `c J_a + s J_b` and `−s J_a + c J_b`, over the union of
+    /// their ranges (which both then take).
     fn rotate_columns(&mut self, a: usize, b: usize, c: f64, s: f64) {
         let n = self.n_z + self.n_xi;
-        let (lo, hi) = self.j.split_at_mut(b * n);
-        let col_a = &mut lo[a * n..(a + 1) * n];
-        let col_b = &mut hi[..n];
+        let ((lo_a, hi_a), (lo_b, hi_b)) = (self.support[a], self.support[b]);
+        let (lo, hi) = (lo_a.min(lo_b), hi_a.max(hi_b));
+        self.support[a] = (lo, hi);
+        self.support[b] = (lo, hi);
+        let (left, right) = self.j.split_at_mut(b * n);
+        let col_a = &mut left[a * n + lo..a * n + hi];
+        let col_b = &mut right[lo..hi];
         for (x, y) in col_a.iter_mut().zip(col_b.iter_mut()) {
             let (xa, yb) = (*x, *y);
             *x = c * xa + s * yb;
@@ -465,5 +503,140 @@ impl DualActiveSet {
         let (lo, hi) = (a.min(b), a.max(b));
         let (left, right) = self.j.split_at_mut(hi * n);
         left[lo * n..(lo + 1) * n].swap_with_slice(&mut right[..n]);
+        self.support.swap(a, b);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ocp::{GroupMember, RowGroup};
+
+    /// A small pseudo-random sequence in `[-1, 1)` (no test depends on which one).
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        }
+    }
+
+    /// Rows for `n_z` inputs and `n_xi` slacks: the bounds `±z_i ≤ b`, one band row
+    /// `a_kᵀz − ξ_k ≤ b` per slack (dense `a_k`), two dense hard rows, and the slack bounds.
+    /// Returns the groups and `A` by rows in the outcome's order `[z; ξ]`.
+    fn random_rows(n_z: usize, n_xi: usize, rng: &mut Lcg) -> (RowGroups, Vec<Vec<f64>>) {
+        let n = n_z + n_xi;
+        let mut groups = Vec::new();
+        let mut dense = Vec::new();
+        let mut row = 0;
+        let mut push = |a: Vec<(usize, f64)>, signs: &[f64], slack: Option<usize>| {
+            let mut members = Vec::new();
+            for &sign in signs {
+                let mut r = vec![0.0; n];
+                for &(c, v) in &a {
+                    r[c] = sign * v;
+                }
+                if let Some(k) = slack {
+                    r[n_z + k] = -1.0;
+                }
+                dense.push(r);
+                members.push(GroupMember { row, sign, slack });
+                row += 1;
+            }
+            groups.push(RowGroup { a, members });
+        };
+        for i in 0..n_z {
+            push(vec![(i, 1.0)], &[1.0, -1.0], None);
+        }
+        for k in 0..n_xi {
+            push((0..n_z).map(|c| (c, rng.next())).collect(), &[1.0], Some(k));
+        }
+        for _ in 0..2 {
+            push((0..n_z).map(|c| (c, rng.next())).collect(), &[1.0], None);
+        }
+        let mut slack_bounds = Vec::new();
+        for k in 0..n_xi {
+            let mut r = vec![0.0; n];
+            r[n_z + k] = -1.0;
+            dense.push(r);
+            slack_bounds.push((row, k));
+            row += 1;
+        }
+        let rows = RowGroups {
+            n_rows: row,
+            groups,
+            slack_bounds,
+        };
+        (rows, dense)
+    }
+
+    /// On random QPs whose unconstrained minimiser violates many rows (band rows among them,
+    /// so slacks leave their bounds and `J`'s columns mix): every column of `J` is zero
+    /// outside its range, and the solution meets the KKT conditions.
+    #[test]
+    fn columns_stay_zero_outside_their_ranges_and_the_solution_is_optimal() {
+        let (n_z, n_xi) = (5, 4);
+        let n = n_z + n_xi;
+        let mut rng = Lcg(7);
+        let mut slacks_on = 0;
+        for _ in 0..40 {
+            let (rows, a) = random_rows(n_z, n_xi, &mut rng);
+            let mut h = Mat::zeros(n_z, n_z);
+            for i in 0..n_z {
+                for j in 0..n_z {
+                    let v = 0.3 * rng.next();
+                    h[(i, j)] += v;
+                    h[(j, i)] += v;
+                }
+                h[(i, i)] += 2.0;
+            }
+            let h_diag: Vec<f64> = (0..n_xi).map(|_| 1.5 + rng.next()).collect();
+            let mut q: Vec<f64> = (0..n_z).map(|_| 4.0 * rng.next()).collect();
+            q.extend((0..n_xi).map(|_| 0.5 + 0.5 * rng.next()));
+            let b: Vec<f64> = (0..rows.n_rows)
+                .map(|r| {
+                    if r < rows.n_rows - n_xi {
+                        0.3 + 0.3 * rng.next()
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let l = linalg::cholesky(&h).expect("diagonally dominant");
+            let mut dual = DualActiveSet::new(n_z, n_xi, &rows).unwrap();
+            let out = dual
+                .solve(&l, &h_diag, &q, &b)
+                .expect("feasible: x = 0 meets every row");
+            for (col, &(lo, hi)) in dual.support.iter().enumerate() {
+                let column = &dual.j[col * n..(col + 1) * n];
+                assert!(
+                    column[..lo].iter().chain(&column[hi..]).all(|&v| v == 0.0),
+                    "column {col} has nonzeros outside {lo}..{hi}"
+                );
+            }
+            slacks_on += out.x[n_z..].iter().filter(|&&xi| xi > 1e-9).count();
+            // H x + q + Aᵀ y = 0, A x ≤ b, y ≥ 0, y (A x − b) = 0.
+            for i in 0..n {
+                let hx = if i < n_z {
+                    (0..n_z).map(|j| h[(i, j)] * out.x[j]).sum::<f64>()
+                } else {
+                    h_diag[i - n_z] * out.x[i]
+                };
+                let aty: f64 = a.iter().zip(&out.y).map(|(r, y)| r[i] * y).sum();
+                assert!((hx + q[i] + aty).abs() < 1e-9, "stationarity {i}");
+            }
+            for (r, (row, &y)) in a.iter().zip(&out.y).enumerate() {
+                let slack = b[r] - linalg::dot(row, &out.x);
+                assert!(slack > -1e-9 && y >= 0.0, "row {r}: slack {slack}, y {y}");
+                assert!((slack * y).abs() < 1e-9, "row {r}: complementarity");
+            }
+        }
+        assert!(
+            slacks_on > 10,
+            "too few slacks left their bounds: {slacks_on}"
+        );
     }
 }
