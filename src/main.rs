@@ -15,6 +15,14 @@ use wdsmpc::sim::{self, ClosedLoopResult};
 use wdsmpc::solver::StartPoint;
 use wdsmpc::{config, output, Problem, Strategy};
 
+/// The allocator: mimalloc rather than the system's. With a start of each MPC step on the
+/// controller's helper thread, glibc's allocator made both starts of a reference idib step
+/// about a third slower than one after the other on one thread (each takes some 700
+/// allocations); with mimalloc they take as long side by side as alone (see the README's
+/// speed section).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 mod cmd_bench_suite;
 mod cmd_generate;
 mod cmd_import;
