@@ -19,7 +19,8 @@ use wdsmpc::{config, output, Problem, Strategy};
 /// controller's helper thread, glibc's allocator made both starts of a reference idib step
 /// about a third slower than one after the other on one thread (each takes some 700
 /// allocations); with mimalloc they take as long side by side as alone (see the README's
-/// speed section).
+/// speed section). Built without transparent huge pages (`no_thp`): with them a Barcelona
+/// idib loop's peak memory went from 39 MiB (glibc) to 96 MiB, without them to 50 MiB.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
