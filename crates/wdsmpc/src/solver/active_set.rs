@@ -241,12 +241,30 @@ impl HintRecord {
     }
 }
 
-/// The `n_z × n_z` matrices of one run: `K`, its Cholesky factor and that of `S`.
+/// The storage of one run: the `n_z × n_z` matrices (`K`, its Cholesky factor and that of `S`)
+/// and every vector of [`Method`], kept by the solver between runs so that a QP allocates
+/// nothing once the sizes have been met (see [`Method`] for what each holds).
 #[derive(Default)]
 struct Buffers {
     k: Mat,
     l: Mat,
     ls: Mat,
+    soft: Vec<SoftRow>,
+    state: Vec<SlackState>,
+    in_k: Vec<bool>,
+    in_working_set: Vec<bool>,
+    elastic: Vec<bool>,
+    working: Vec<WorkingRow>,
+    v: Vec<Vec<f64>>,
+    spare_rows: Vec<Vec<f64>>,
+    rejoining: Vec<WorkingRow>,
+    e: Vec<f64>,
+    y_l: Vec<f64>,
+    dz: Vec<f64>,
+    t: Vec<f64>,
+    lambda: Vec<f64>,
+    ignored: Vec<Blocking>,
+    scratch: Scratch,
 }
 
 impl ActiveSetQp {
@@ -316,13 +334,6 @@ impl ActiveSetQp {
     pub fn with_elastic_limit(mut self, limit: usize) -> Self {
         self.elastic_limit = limit;
         self
-    }
-
-    /// `a_gᵀ x` for every group `g`.
-    fn group_values(&self, x: &[f64]) -> Vec<f64> {
-        let mut out = Vec::with_capacity(self.rows.groups.len());
-        self.rows.values_into(x, &mut out);
-        out
     }
 
     /// How the QPs so far were solved.
@@ -543,6 +554,11 @@ struct Method<'a> {
     /// `L⁻¹ c_i` and `(L⁻¹ c_i)ᵀ L⁻¹ l` of each working row.
     v: Vec<Vec<f64>>,
     e: Vec<f64>,
+    /// Rows of `v` no longer in use, for the next rows that join (and `push`'s products with
+    /// the working rows, in the last of them).
+    spare_rows: Vec<Vec<f64>>,
+    /// The working rows while `factor` makes them join again on the new `K`.
+    rejoining: Vec<WorkingRow>,
     /// Cholesky factor of `K`, `L⁻¹ l` (`l` the linear term of the objective in `z`) and the
     /// Cholesky factor of `S` (its leading `working.len()` rows).
     l: Mat,
@@ -564,6 +580,8 @@ struct Method<'a> {
     /// Whether the last step was a zero step: then ties in the ratio test go to the lowest row
     /// index, and the first violated multiplier in working-set order leaves (Bland's rule).
     lowest_index: bool,
+    /// The vectors of [`Method::run`]'s iterations.
+    scratch: Scratch,
 }
 
 impl<'a> Method<'a> {
@@ -577,18 +595,24 @@ impl<'a> Method<'a> {
         z0: Option<&[f64]>,
     ) -> Result<Self, Handover> {
         let n_z = qp.n_z;
+        // The storage comes from the solver, and goes back when `m` is dropped (also on the
+        // early returns below).
+        let mut m = Method::with_buffers(qp, h_dense, q, b, qp.buffers.take());
         // The starting point in z (the current point unless another is given) and each
         // group's value there; a row's room is `b − σ t`.
-        let dz = z0.map_or_else(|| vec![0.0; n_z], |z| z[..n_z].to_vec());
-        let t = qp.group_values(&dz);
+        match z0 {
+            Some(z) => m.dz.extend_from_slice(&z[..n_z]),
+            None => m.dz.resize(n_z, 0.0),
+        }
+        qp.rows.values_into(&m.dz, &mut m.t);
+        let t = &m.t;
         let room = |group: usize, row: usize, sign: f64| b[row] - sign * t[group];
-        let mut soft = Vec::with_capacity(qp.n_xi);
         for (k, s) in qp.slacks.iter().enumerate() {
             let c = q[n_z + k] - h_diag[k] * b[s.bound_row];
             if c < -1e-12 * (1.0 + q[n_z + k].abs()) {
                 return Err(Handover::NegativeSlope);
             }
-            soft.push(SoftRow {
+            m.soft.push(SoftRow {
                 group: s.group,
                 sign: s.sign,
                 row: s.member_row,
@@ -607,11 +631,11 @@ impl<'a> Method<'a> {
             return Err(Handover::TooManyViolations);
         }
         let penalty = ELASTIC_PENALTY * (1.0 + linalg::norm_inf(q));
-        let mut elastic = vec![false; qp.rows.n_rows];
+        m.elastic.resize(qp.rows.n_rows, false);
         for &(group, row, sign) in &qp.hard {
             if room(group, row, sign) < -FEASIBILITY_TOLERANCE {
-                elastic[row] = true;
-                soft.push(SoftRow {
+                m.elastic[row] = true;
+                m.soft.push(SoftRow {
                     group,
                     sign,
                     row,
@@ -622,24 +646,87 @@ impl<'a> Method<'a> {
                 });
             }
         }
-        let state: Vec<SlackState> = soft
-            .iter()
-            .map(|s| {
-                let below = s.margin - s.sign * t[s.group];
-                if below > ACTIVE_TOLERANCE {
-                    SlackState::Off
-                } else if below < -ACTIVE_TOLERANCE {
-                    SlackState::On
-                } else {
-                    SlackState::Kink
-                }
-            })
-            .collect();
-        let in_k = state.iter().map(|s| *s == SlackState::On).collect();
-        let Buffers { k, l, mut ls } = qp.buffers.take();
-        // `S`'s factor grows row by row from zero.
-        ls.reset(n_z, n_z);
-        let mut method = Method {
+        m.state.extend(m.soft.iter().map(|s| {
+            let below = s.margin - s.sign * t[s.group];
+            if below > ACTIVE_TOLERANCE {
+                SlackState::Off
+            } else if below < -ACTIVE_TOLERANCE {
+                SlackState::On
+            } else {
+                SlackState::Kink
+            }
+        }));
+        m.in_k.extend(m.state.iter().map(|s| *s == SlackState::On));
+        m.in_working_set.resize(qp.rows.n_rows, false);
+        m.factor()?;
+        // The first working set: the rows active at the current point that are independent
+        // (and were in the last QP's final working set, when there is one).
+        let allowed = |row: usize| previous.is_none_or(|p| p[row]);
+        for k in 0..m.soft.len() {
+            if m.state[k] == SlackState::Kink && !(allowed(m.soft[k].row) && m.push(m.kink_row(k)))
+            {
+                m.state[k] = SlackState::Off;
+            }
+        }
+        for &(group, row, sign) in &qp.hard {
+            let active = b[row] - sign * m.t[group] <= ACTIVE_TOLERANCE;
+            if active && !m.elastic[row] && allowed(row) {
+                m.push(WorkingRow {
+                    group,
+                    sign,
+                    rhs: sign * m.t[group],
+                    member: Member::Hard { row },
+                });
+            }
+        }
+        Ok(m)
+    }
+
+    /// A method on the solver's storage, every vector empty (their capacity kept) and `S`'s
+    /// factor zero (it grows row by row).
+    fn with_buffers(
+        qp: &'a ActiveSetQp,
+        h_dense: &'a Mat,
+        q: &'a [f64],
+        b: &'a [f64],
+        buffers: Buffers,
+    ) -> Self {
+        let Buffers {
+            k,
+            l,
+            mut ls,
+            mut soft,
+            mut state,
+            mut in_k,
+            mut in_working_set,
+            mut elastic,
+            mut working,
+            mut v,
+            mut spare_rows,
+            rejoining,
+            mut e,
+            y_l,
+            mut dz,
+            mut t,
+            mut lambda,
+            mut ignored,
+            scratch,
+        } = buffers;
+        // Room for every row there can be: at most `n_z` working rows, and `push`'s two.
+        spare_rows.reserve((qp.n_z + 2).saturating_sub(spare_rows.len()));
+        spare_rows.append(&mut v);
+        for list in [&mut e, &mut dz, &mut t, &mut lambda] {
+            list.clear();
+        }
+        for list in [&mut in_k, &mut in_working_set, &mut elastic] {
+            list.clear();
+        }
+        soft.clear();
+        state.clear();
+        working.clear();
+        ignored.clear();
+        ls.reset(qp.n_z, qp.n_z);
+        Method {
             qp,
             h_dense,
             q,
@@ -647,45 +734,25 @@ impl<'a> Method<'a> {
             soft,
             state,
             in_k,
-            in_working_set: vec![false; qp.rows.n_rows],
+            in_working_set,
             elastic,
-            working: Vec::new(),
-            v: Vec::new(),
-            e: Vec::new(),
+            working,
+            v,
+            e,
+            spare_rows,
+            rejoining,
             l,
-            y_l: vec![0.0; n_z],
+            y_l,
             ls,
             k,
             factored: false,
             dz,
-            t: t.clone(),
-            lambda: Vec::new(),
-            ignored: Vec::new(),
+            t,
+            lambda,
+            ignored,
             lowest_index: false,
-        };
-        method.factor()?;
-        // The first working set: the rows active at the current point that are independent
-        // (and were in the last QP's final working set, when there is one).
-        let allowed = |row: usize| previous.is_none_or(|p| p[row]);
-        for k in 0..method.soft.len() {
-            if method.state[k] == SlackState::Kink
-                && !(allowed(method.soft[k].row) && method.push(method.kink_row(k)))
-            {
-                method.state[k] = SlackState::Off;
-            }
+            scratch,
         }
-        for &(group, row, sign) in &qp.hard {
-            let active = room(group, row, sign) <= ACTIVE_TOLERANCE;
-            if active && !method.elastic[row] && allowed(row) {
-                method.push(WorkingRow {
-                    group,
-                    sign,
-                    rhs: sign * method.t[group],
-                    member: Member::Hard { row },
-                });
-            }
-        }
-        Ok(method)
     }
 
     /// Which rows are in the working set.
@@ -728,9 +795,11 @@ impl<'a> Method<'a> {
         }
     }
 
-    /// `σ a_g` as a dense vector in `z`.
-    fn dense_row(&self, group: usize, sign: f64) -> Vec<f64> {
-        let mut c = vec![0.0; self.qp.n_z];
+    /// `σ a_g` as a dense vector in `z`, in a spare row.
+    fn dense_row(&mut self, group: usize, sign: f64) -> Vec<f64> {
+        let mut c = self.spare_rows.pop().unwrap_or_default();
+        c.clear();
+        c.resize(self.qp.n_z, 0.0);
         for &(col, v) in &self.qp.rows.groups[group].a {
             c[col] = sign * v;
         }
@@ -764,11 +833,13 @@ impl<'a> Method<'a> {
         }
         self.factored = true;
         self.linear_term();
-        let rows = std::mem::take(&mut self.working);
-        self.v.clear();
+        let mut rows = std::mem::take(&mut self.rejoining);
+        rows.clear();
+        rows.append(&mut self.working);
+        self.spare_rows.append(&mut self.v);
         self.e.clear();
         let mut refactor = false;
-        for row in rows {
+        for &row in &rows {
             if self.push(row) {
                 continue;
             }
@@ -792,6 +863,7 @@ impl<'a> Method<'a> {
                 }
             }
         }
+        self.rejoining = rows;
         if refactor {
             return self.factor();
         }
@@ -804,7 +876,9 @@ impl<'a> Method<'a> {
     /// rounding behind.
     fn linear_term(&mut self) {
         let n_z = self.qp.n_z;
-        let mut l_term = self.q[..n_z].to_vec();
+        let mut l_term = std::mem::take(&mut self.y_l);
+        l_term.clear();
+        l_term.extend_from_slice(&self.q[..n_z]);
         for (s, in_k) in self.soft.iter().zip(&self.in_k) {
             if *in_k {
                 let c = (s.slope - s.h * s.margin) * s.sign;
@@ -840,17 +914,24 @@ impl<'a> Method<'a> {
         let mut v = self.dense_row(row.group, row.sign);
         let first = self.qp.first_column[row.group];
         linalg::forward_substitute_from(&self.l, &mut v, first);
-        let mut r: Vec<f64> = self.v.iter().map(|vi| linalg::dot(vi, &v)).collect();
+        let mut r = self.spare_rows.pop().unwrap_or_default();
+        r.clear();
+        r.extend(self.v.iter().map(|vi| linalg::dot(vi, &v)));
         linalg::forward_substitute(&self.ls, &mut r);
         let vv = linalg::dot(&v, &v);
         let d2 = vv - linalg::dot(&r, &r);
         // (A NaN counts as dependent.)
-        if d2.is_nan() || d2 <= DEPENDENCE_TOLERANCE * vv {
+        let dependent = d2.is_nan() || d2 <= DEPENDENCE_TOLERANCE * vv;
+        if !dependent {
+            let ls_row = self.ls.row_mut(n);
+            ls_row[..n].copy_from_slice(&r);
+            ls_row[n] = d2.sqrt();
+        }
+        self.spare_rows.push(r);
+        if dependent {
+            self.spare_rows.push(v);
             return false;
         }
-        let ls_row = self.ls.row_mut(n);
-        ls_row[..n].copy_from_slice(&r);
-        ls_row[n] = d2.sqrt();
         self.e.push(linalg::dot(&v, &self.y_l));
         self.v.push(v);
         if let Member::Hard { row } = row.member {
@@ -868,7 +949,8 @@ impl<'a> Method<'a> {
             self.in_working_set[row] = false;
         }
         self.working.remove(j);
-        self.v.remove(j);
+        let row = self.v.remove(j);
+        self.spare_rows.push(row);
         self.e.remove(j);
     }
 
@@ -928,7 +1010,14 @@ impl<'a> Method<'a> {
 
     /// Iterates to the solution; returns the iteration count.
     fn run(&mut self, max_iterations: usize) -> Result<u32, Handover> {
-        let sc = &mut Scratch::default();
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let result = self.run_with(&mut scratch, max_iterations);
+        self.scratch = scratch;
+        result
+    }
+
+    /// [`Self::run`] on the iterations' vectors `sc`.
+    fn run_with(&mut self, sc: &mut Scratch, max_iterations: usize) -> Result<u32, Handover> {
         let qp = self.qp;
         for iteration in 0..max_iterations {
             self.equality_minimiser(sc);
@@ -1071,9 +1160,17 @@ impl<'a> Method<'a> {
 
     /// The step `[z; ξ]` and the multipliers of every row; fails when an elastic row is still
     /// violated.
-    fn outcome(&self, iterations: u32) -> Result<QpOutcome, Handover> {
+    fn outcome(&mut self, iterations: u32) -> Result<QpOutcome, Handover> {
+        let mut t = std::mem::take(&mut self.scratch.s);
+        self.qp.rows.values_into(&self.dz, &mut t);
+        let out = self.outcome_at(iterations, &t);
+        self.scratch.s = t;
+        out
+    }
+
+    /// [`Self::outcome`], with `t` the groups' values at the solution.
+    fn outcome_at(&self, iterations: u32, t: &[f64]) -> Result<QpOutcome, Handover> {
         let qp = self.qp;
-        let t = qp.group_values(&self.dz);
         // Rows left out of the ratio test as dependent on the working set move only as far as
         // they are not quite dependent; should one have left its bound, the QP goes elsewhere.
         let violated = qp.hard.iter().any(|&(group, row, sign)| {
@@ -1090,7 +1187,8 @@ impl<'a> Method<'a> {
         if violated || off_state {
             return Err(Handover::Degenerate);
         }
-        let mut x = self.dz.clone();
+        let mut x = Vec::with_capacity(qp.n_z + qp.n_xi);
+        x.extend_from_slice(&self.dz);
         x.resize(qp.n_z + qp.n_xi, 0.0);
         let mut y = vec![0.0; qp.rows.n_rows];
         for (row, &li) in self.working.iter().zip(&self.lambda) {
@@ -1143,10 +1241,27 @@ impl<'a> Method<'a> {
 impl Drop for Method<'_> {
     /// Gives the matrices back to the solver for its next QP.
     fn drop(&mut self) {
+        use std::mem::take;
         let buffers = Buffers {
-            k: std::mem::take(&mut self.k),
-            l: std::mem::take(&mut self.l),
-            ls: std::mem::take(&mut self.ls),
+            k: take(&mut self.k),
+            l: take(&mut self.l),
+            ls: take(&mut self.ls),
+            soft: take(&mut self.soft),
+            state: take(&mut self.state),
+            in_k: take(&mut self.in_k),
+            in_working_set: take(&mut self.in_working_set),
+            elastic: take(&mut self.elastic),
+            working: take(&mut self.working),
+            v: take(&mut self.v),
+            spare_rows: take(&mut self.spare_rows),
+            rejoining: take(&mut self.rejoining),
+            e: take(&mut self.e),
+            y_l: take(&mut self.y_l),
+            dz: take(&mut self.dz),
+            t: take(&mut self.t),
+            lambda: take(&mut self.lambda),
+            ignored: take(&mut self.ignored),
+            scratch: take(&mut self.scratch),
         };
         self.qp.buffers.replace(buffers);
     }

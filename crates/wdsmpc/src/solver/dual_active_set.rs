@@ -57,7 +57,9 @@ const FEASIBILITY_TOLERANCE: f64 = 1e-9;
 /// this fraction of the whole (otherwise it depends on the working rows).
 const DEPENDENCE_TOLERANCE: f64 = 1e-10;
 
-/// The method's point, working set and per-iteration vectors during one solve.
+/// The method's point, working set and per-iteration vectors during one solve (kept by the
+/// solver for the next: a solve allocates only its outcome once the sizes have been met).
+#[derive(Default)]
 struct State {
     /// The point, in the method's order `[ξ; z]`.
     x: Vec<f64>,
@@ -71,6 +73,9 @@ struct State {
     dual_step: Vec<f64>,
     iterations: u32,
     limit: usize,
+    /// `q` in the method's order, and `a_gᵀ z` per group.
+    q_m: Vec<f64>,
+    group_values: Vec<f64>,
 }
 
 pub struct DualActiveSet {
@@ -86,6 +91,8 @@ pub struct DualActiveSet {
     /// `J` (`n × n`, column-major) and `R` (column-major, upper triangle of `n × n`).
     j: Vec<f64>,
     r: Vec<f64>,
+    /// The vectors of a solve, between solves.
+    state: State,
     /// Per column of `J`, a range `lo..hi` of rows outside which it is zero. `J` starts
     /// block-diagonal (a slack's column has one entry, a `z` column none in the slack rows),
     /// and the rotations mostly mix `z` columns, so most columns stay short: the products and
@@ -141,6 +148,7 @@ impl DualActiveSet {
             slack_bound_rows,
             j: Vec::new(),
             r: Vec::new(),
+            state: State::default(),
             support: Vec::new(),
         })
     }
@@ -176,6 +184,21 @@ impl DualActiveSet {
         q: &[f64],
         b: &[f64],
     ) -> Result<QpOutcome, DualFailure> {
+        let mut st = std::mem::take(&mut self.state);
+        let out = self.solve_with(&mut st, l_z, h_diag, q, b);
+        self.state = st;
+        out
+    }
+
+    /// [`Self::solve`] with the vectors `st`.
+    fn solve_with(
+        &mut self,
+        st: &mut State,
+        l_z: &Mat,
+        h_diag: &[f64],
+        q: &[f64],
+        b: &[f64],
+    ) -> Result<QpOutcome, DualFailure> {
         let (n_z, n_xi) = (self.n_z, self.n_xi);
         let n = n_z + n_xi;
         if h_diag.iter().any(|&h| h <= 0.0 || !h.is_finite()) {
@@ -183,21 +206,22 @@ impl DualActiveSet {
         }
         self.start_factors(l_z, h_diag)?;
         // `−H⁻¹ q = −J Jᵀ q`, with `q` in the method's order.
-        let q_m: Vec<f64> = q[n_z..].iter().chain(&q[..n_z]).copied().collect();
-        let mut st = State {
-            x: vec![0.0; n],
-            active: Vec::new(),
-            in_active: vec![false; self.rows.len()],
-            u: Vec::new(),
-            d: vec![0.0; n],
-            step: vec![0.0; n],
-            dual_step: Vec::new(),
-            iterations: 0,
-            limit: 3 * (self.rows.len() + n) + 50,
-        };
+        st.q_m.clear();
+        st.q_m.extend(q[n_z..].iter().chain(&q[..n_z]));
+        for (list, len) in [(&mut st.x, n), (&mut st.d, n), (&mut st.step, n)] {
+            list.clear();
+            list.resize(len, 0.0);
+        }
+        st.in_active.clear();
+        st.in_active.resize(self.rows.len(), false);
+        st.active.clear();
+        st.u.clear();
+        st.dual_step.clear();
+        st.iterations = 0;
+        st.limit = 3 * (self.rows.len() + n) + 50;
         for col in 0..n {
             let (lo, hi) = self.support[col];
-            let w = linalg::dot(self.col(col), &q_m[lo..hi]);
+            let w = linalg::dot(self.col(col), &st.q_m[lo..hi]);
             linalg::axpy(-w, self.col(col), &mut st.x[lo..hi]);
         }
         // The slack bounds violated at the start join first, in slack order: each meets one
@@ -206,14 +230,19 @@ impl DualActiveSet {
         for (k, &h) in h_diag.iter().enumerate() {
             let r = self.slack_bound_rows[k];
             if -st.x[k] - b[r] > FEASIBILITY_TOLERANCE {
-                self.join_slack_bound(k, h, b[r], &mut st);
+                self.join_slack_bound(k, h, b[r], st);
             }
         }
-        let mut group_values = Vec::with_capacity(self.row_groups.groups.len());
-        while let Some(p) = self.most_violated(&st, b, &mut group_values) {
-            self.meet(p, b, &mut st)?;
+        let mut group_values = std::mem::take(&mut st.group_values);
+        while let Some(p) = self.most_violated(st, b, &mut group_values) {
+            if let Err(failure) = self.meet(p, b, st) {
+                st.group_values = group_values;
+                return Err(failure);
+            }
         }
-        let mut x = st.x[n_xi..].to_vec();
+        st.group_values = group_values;
+        let mut x = Vec::with_capacity(n);
+        x.extend_from_slice(&st.x[n_xi..]);
         x.extend_from_slice(&st.x[..n_xi]);
         let mut y = vec![0.0; self.rows.len()];
         for (&r, &ur) in st.active.iter().zip(&st.u) {

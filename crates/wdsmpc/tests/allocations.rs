@@ -1,0 +1,139 @@
+//! The active-set QP solver keeps its storage from one QP to the next: once it has met a QP's
+//! sizes, solving allocates only the outcome it hands back. (The closed loop runs hundreds of
+//! these QPs per second; with a start on a helper thread, glibc's allocator made each start a
+//! third slower when every run allocated afresh.)
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use wdsmpc::linalg::Mat;
+use wdsmpc::solver::active_set::ActiveSetQp;
+use wdsmpc::solver::qp::QpSolver;
+use wdsmpc::solver::{QpBackend, QpFormulation, QpSettings};
+use wdsmpc::{Problem, Strategy};
+
+/// The system allocator, counting the allocations of the thread that asked for it.
+struct Counting;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn count_one() {
+    if COUNTING.with(Cell::get) {
+        ALLOCATIONS.with(|n| n.set(n.get() + 1));
+    }
+}
+
+// SAFETY: every call is passed to `System` unchanged; the counting touches only
+// `const`-initialised thread-locals, which do not allocate.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count_one();
+        System.alloc(layout)
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        count_one();
+        System.alloc_zeroed(layout)
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count_one();
+        System.realloc(ptr, layout, new_size)
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        System.dealloc(ptr, layout)
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+/// The allocations `f` makes on this thread, and its result.
+fn allocations<T>(f: impl FnOnce() -> T) -> (usize, T) {
+    ALLOCATIONS.with(|n| n.set(0));
+    COUNTING.with(|c| c.set(true));
+    let out = f();
+    COUNTING.with(|c| c.set(false));
+    (ALLOCATIONS.with(Cell::get), out)
+}
+
+/// The step-form QP of the reference OCP at point `w`: `(H_z, h_ξ, q, b − A w)`.
+fn qp_at(
+    s: &wdsmpc::ocp::OcpStructure,
+    inst: &wdsmpc::ocp::OcpInstance,
+    w: &[f64],
+) -> (Mat, Vec<f64>, Vec<f64>, Vec<f64>) {
+    let mut h = Mat::zeros(s.n_z, s.n_z);
+    let h_diag = inst.convexified_hessian(s, w, 1e-8, true, &mut h, &mut Default::default());
+    let q = inst.gradient(s, w);
+    let aw = s.constraints.mul(w);
+    let b = inst.b.iter().zip(&aw).map(|(b, a)| b - a).collect();
+    (h, h_diag, q, b)
+}
+
+/// Solves `qp` twice and returns the second solve's allocations (the first sizes the storage).
+fn allocations_of_a_second_solve(
+    solver: &mut ActiveSetQp,
+    qp: &(Mat, Vec<f64>, Vec<f64>, Vec<f64>),
+) -> (usize, Vec<f64>) {
+    let (h, h_diag, q, b) = qp;
+    let first = solver.solve(h, h_diag, q, b);
+    assert!(first.status.is_solved(), "{:?}", first.status);
+    let (n, again) = allocations(|| solver.solve(h, h_diag, q, b));
+    assert!(again.status.is_solved());
+    // The same solution (from another working set: up to rounding).
+    let gap = first
+        .x
+        .iter()
+        .zip(&again.x)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(gap < 1e-9, "the solutions differ by {gap:e}");
+    (n, first.x)
+}
+
+/// The outcome's `x` and `y`, and the working set kept for the next QP.
+const OUTCOME_ALLOCATIONS: usize = 3;
+
+#[test]
+fn a_qp_solved_again_allocates_only_its_outcome() {
+    let problem = Problem::reference();
+    for strategy in Strategy::ALL {
+        let mpc = common::controller(&problem, strategy, |qp| {
+            qp.backend = QpBackend::ActiveSet;
+            qp.formulation = QpFormulation::Condensed;
+        });
+        let u_prev = problem.scenario.input_prev_m3h.clone();
+        let data = mpc
+            .data_at(&problem.scenario, 10, &[2.2, 3.0], &u_prev)
+            .unwrap();
+        let s = mpc.condensed().expect("condensed formulation");
+        let inst = s.instance(data.clone());
+        let mut solver = ActiveSetQp::new(
+            s.n_z,
+            s.n_w - s.n_z,
+            s.groups.clone(),
+            s.constraints.clone(),
+            QpSettings::default(),
+        )
+        .unwrap();
+        // From the hold start, which violates level bounds: the dual method.
+        let mut w = common::hold_start(s, &inst, &data);
+        let (n, step) = allocations_of_a_second_solve(&mut solver, &qp_at(s, &inst, &w));
+        assert_eq!(solver.stats().by_dual_method, 2, "{strategy:?}");
+        assert!(
+            n <= OUTCOME_ALLOCATIONS,
+            "{strategy:?}, dual method: {n} allocations"
+        );
+        // From the (feasible) point its step leads to: the primal method.
+        wdsmpc::linalg::axpy(1.0, &step, &mut w);
+        let (n, _) = allocations_of_a_second_solve(&mut solver, &qp_at(s, &inst, &w));
+        assert_eq!(solver.stats().solved, 2, "{strategy:?}");
+        assert!(
+            n <= OUTCOME_ALLOCATIONS,
+            "{strategy:?}, primal method: {n} allocations"
+        );
+    }
+}
