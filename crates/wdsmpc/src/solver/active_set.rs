@@ -241,29 +241,44 @@ impl HintRecord {
     }
 }
 
-/// The storage of one run: the `n_z × n_z` matrices (`K`, its Cholesky factor and that of `S`)
-/// and every vector of [`Method`], kept by the solver between runs so that a QP allocates
-/// nothing once the sizes have been met (see [`Method`] for what each holds).
+/// What a run of the method works on: the `n_z × n_z` matrices and every vector, kept by the
+/// solver between runs so that a QP allocates nothing once the sizes have been met.
 #[derive(Default)]
 struct Buffers {
+    /// Where `K` is built before it is factored, its Cholesky factor, and the Cholesky factor
+    /// of `S` (its leading `working.len()` rows).
     k: Mat,
     l: Mat,
     ls: Mat,
+    /// The slacks (index `k` for slack `k`), then the elastic rows.
     soft: Vec<SoftRow>,
     state: Vec<SlackState>,
+    /// Whether each soft row's penalty terms are in `K` and `l`: always when `On`, never when
+    /// `Off`; at a `Kink` reached from `On` they stay (see [`Method::kink_shift`]).
     in_k: Vec<bool>,
+    /// Whether each row is a hard row in the working set, or elastic.
     in_working_set: Vec<bool>,
     elastic: Vec<bool>,
     working: Vec<WorkingRow>,
+    /// `L⁻¹ c_i` and `(L⁻¹ c_i)ᵀ L⁻¹ l` of each working row.
     v: Vec<Vec<f64>>,
-    spare_rows: Vec<Vec<f64>>,
-    rejoining: Vec<WorkingRow>,
     e: Vec<f64>,
+    /// Rows of `v` no longer in use, for the next rows that join (and `push`'s products with
+    /// the working rows, in the last of them).
+    spare_rows: Vec<Vec<f64>>,
+    /// The working rows while `factor` makes them join again on the new `K`.
+    rejoining: Vec<WorkingRow>,
+    /// `L⁻¹ l` (`l` the linear term of the objective in `z`).
     y_l: Vec<f64>,
+    /// The point, and `a_gᵀ dz` per group.
     dz: Vec<f64>,
     t: Vec<f64>,
+    /// The working rows' multipliers at the last equality-constrained minimiser.
     lambda: Vec<f64>,
+    /// Inequalities found to depend on the working set, left out of the ratio test until a
+    /// row leaves it.
     ignored: Vec<Blocking>,
+    /// The vectors of [`Method::run`]'s iterations.
     scratch: Scratch,
 }
 
@@ -394,7 +409,7 @@ impl ActiveSetQp {
                 })?,
             Walk::Full => method.run(ITERATION_LIMIT_PER_VARIABLE * self.n_z + 50)?,
         };
-        let elastic = method.soft.len() > self.n_xi;
+        let elastic = method.run.soft.len() > self.n_xi;
         let out = method.outcome(iterations)?;
         Ok((out, elastic, method.working_rows()))
     }
@@ -541,47 +556,14 @@ struct Method<'a> {
     h_dense: &'a Mat,
     q: &'a [f64],
     b: &'a [f64],
-    /// The slacks (index `k` for slack `k`), then the elastic rows.
-    soft: Vec<SoftRow>,
-    state: Vec<SlackState>,
-    /// Whether each soft row's penalty terms are in `K` and `l`: always when `On`, never when
-    /// `Off`; at a `Kink` reached from `On` they stay (see [`Method::kink_shift`]).
-    in_k: Vec<bool>,
-    /// Whether each row is a hard row in the working set, or elastic.
-    in_working_set: Vec<bool>,
-    elastic: Vec<bool>,
-    working: Vec<WorkingRow>,
-    /// `L⁻¹ c_i` and `(L⁻¹ c_i)ᵀ L⁻¹ l` of each working row.
-    v: Vec<Vec<f64>>,
-    e: Vec<f64>,
-    /// Rows of `v` no longer in use, for the next rows that join (and `push`'s products with
-    /// the working rows, in the last of them).
-    spare_rows: Vec<Vec<f64>>,
-    /// The working rows while `factor` makes them join again on the new `K`.
-    rejoining: Vec<WorkingRow>,
-    /// Cholesky factor of `K`, `L⁻¹ l` (`l` the linear term of the objective in `z`) and the
-    /// Cholesky factor of `S` (its leading `working.len()` rows).
-    l: Mat,
-    y_l: Vec<f64>,
-    ls: Mat,
-    /// Where `K` is built before it is factored.
-    k: Mat,
+    /// The matrices and vectors, taken from the solver and given back when the run ends.
+    run: Buffers,
     /// Whether `K` was factored in this run (the given factor of `h_dense` serves the first
     /// time only: later `K` has changed).
     factored: bool,
-    dz: Vec<f64>,
-    /// `a_gᵀ dz` per group.
-    t: Vec<f64>,
-    /// The working rows' multipliers at the last equality-constrained minimiser.
-    lambda: Vec<f64>,
-    /// Inequalities found to depend on the working set, left out of the ratio test until a
-    /// row leaves it.
-    ignored: Vec<Blocking>,
     /// Whether the last step was a zero step: then ties in the ratio test go to the lowest row
     /// index, and the first violated multiplier in working-set order leaves (Bland's rule).
     lowest_index: bool,
-    /// The vectors of [`Method::run`]'s iterations.
-    scratch: Scratch,
 }
 
 impl<'a> Method<'a> {
@@ -601,18 +583,18 @@ impl<'a> Method<'a> {
         // The starting point in z (the current point unless another is given) and each
         // group's value there; a row's room is `b − σ t`.
         match z0 {
-            Some(z) => m.dz.extend_from_slice(&z[..n_z]),
-            None => m.dz.resize(n_z, 0.0),
+            Some(z) => m.run.dz.extend_from_slice(&z[..n_z]),
+            None => m.run.dz.resize(n_z, 0.0),
         }
-        qp.rows.values_into(&m.dz, &mut m.t);
-        let t = &m.t;
+        qp.rows.values_into(&m.run.dz, &mut m.run.t);
+        let t = &m.run.t;
         let room = |group: usize, row: usize, sign: f64| b[row] - sign * t[group];
         for (k, s) in qp.slacks.iter().enumerate() {
             let c = q[n_z + k] - h_diag[k] * b[s.bound_row];
             if c < -1e-12 * (1.0 + q[n_z + k].abs()) {
                 return Err(Handover::NegativeSlope);
             }
-            m.soft.push(SoftRow {
+            m.run.soft.push(SoftRow {
                 group: s.group,
                 sign: s.sign,
                 row: s.member_row,
@@ -631,11 +613,11 @@ impl<'a> Method<'a> {
             return Err(Handover::TooManyViolations);
         }
         let penalty = ELASTIC_PENALTY * (1.0 + linalg::norm_inf(q));
-        m.elastic.resize(qp.rows.n_rows, false);
+        m.run.elastic.resize(qp.rows.n_rows, false);
         for &(group, row, sign) in &qp.hard {
             if room(group, row, sign) < -FEASIBILITY_TOLERANCE {
-                m.elastic[row] = true;
-                m.soft.push(SoftRow {
+                m.run.elastic[row] = true;
+                m.run.soft.push(SoftRow {
                     group,
                     sign,
                     row,
@@ -646,7 +628,7 @@ impl<'a> Method<'a> {
                 });
             }
         }
-        m.state.extend(m.soft.iter().map(|s| {
+        m.run.state.extend(m.run.soft.iter().map(|s| {
             let below = s.margin - s.sign * t[s.group];
             if below > ACTIVE_TOLERANCE {
                 SlackState::Off
@@ -656,25 +638,28 @@ impl<'a> Method<'a> {
                 SlackState::Kink
             }
         }));
-        m.in_k.extend(m.state.iter().map(|s| *s == SlackState::On));
-        m.in_working_set.resize(qp.rows.n_rows, false);
+        m.run
+            .in_k
+            .extend(m.run.state.iter().map(|s| *s == SlackState::On));
+        m.run.in_working_set.resize(qp.rows.n_rows, false);
         m.factor()?;
         // The first working set: the rows active at the current point that are independent
         // (and were in the last QP's final working set, when there is one).
         let allowed = |row: usize| previous.is_none_or(|p| p[row]);
-        for k in 0..m.soft.len() {
-            if m.state[k] == SlackState::Kink && !(allowed(m.soft[k].row) && m.push(m.kink_row(k)))
+        for k in 0..m.run.soft.len() {
+            if m.run.state[k] == SlackState::Kink
+                && !(allowed(m.run.soft[k].row) && m.push(m.kink_row(k)))
             {
-                m.state[k] = SlackState::Off;
+                m.run.state[k] = SlackState::Off;
             }
         }
         for &(group, row, sign) in &qp.hard {
-            let active = b[row] - sign * m.t[group] <= ACTIVE_TOLERANCE;
-            if active && !m.elastic[row] && allowed(row) {
+            let active = b[row] - sign * m.run.t[group] <= ACTIVE_TOLERANCE;
+            if active && !m.run.elastic[row] && allowed(row) {
                 m.push(WorkingRow {
                     group,
                     sign,
-                    rhs: sign * m.t[group],
+                    rhs: sign * m.run.t[group],
                     member: Member::Hard { row },
                 });
             }
@@ -682,86 +667,48 @@ impl<'a> Method<'a> {
         Ok(m)
     }
 
-    /// A method on the solver's storage, every vector empty (their capacity kept) and `S`'s
-    /// factor zero (it grows row by row).
+    /// A method on the solver's storage `run`, every vector emptied (their capacity kept) and
+    /// `S`'s factor zero (it grows row by row).
     fn with_buffers(
         qp: &'a ActiveSetQp,
         h_dense: &'a Mat,
         q: &'a [f64],
         b: &'a [f64],
-        buffers: Buffers,
+        mut run: Buffers,
     ) -> Self {
-        let Buffers {
-            k,
-            l,
-            mut ls,
-            mut soft,
-            mut state,
-            mut in_k,
-            mut in_working_set,
-            mut elastic,
-            mut working,
-            mut v,
-            mut spare_rows,
-            rejoining,
-            mut e,
-            y_l,
-            mut dz,
-            mut t,
-            mut lambda,
-            mut ignored,
-            scratch,
-        } = buffers;
         // Room for every row there can be: at most `n_z` working rows, and `push`'s two.
-        spare_rows.reserve((qp.n_z + 2).saturating_sub(spare_rows.len()));
-        spare_rows.append(&mut v);
-        for list in [&mut e, &mut dz, &mut t, &mut lambda] {
+        run.spare_rows
+            .reserve((qp.n_z + 2).saturating_sub(run.spare_rows.len()));
+        run.spare_rows.append(&mut run.v);
+        for list in [&mut run.e, &mut run.dz, &mut run.t, &mut run.lambda] {
             list.clear();
         }
-        for list in [&mut in_k, &mut in_working_set, &mut elastic] {
+        for list in [&mut run.in_k, &mut run.in_working_set, &mut run.elastic] {
             list.clear();
         }
-        soft.clear();
-        state.clear();
-        working.clear();
-        ignored.clear();
-        ls.reset(qp.n_z, qp.n_z);
+        run.soft.clear();
+        run.state.clear();
+        run.working.clear();
+        run.ignored.clear();
+        run.ls.reset(qp.n_z, qp.n_z);
         Method {
             qp,
             h_dense,
             q,
             b,
-            soft,
-            state,
-            in_k,
-            in_working_set,
-            elastic,
-            working,
-            v,
-            e,
-            spare_rows,
-            rejoining,
-            l,
-            y_l,
-            ls,
-            k,
+            run,
             factored: false,
-            dz,
-            t,
-            lambda,
-            ignored,
             lowest_index: false,
-            scratch,
         }
     }
 
     /// Which rows are in the working set.
     fn working_rows(&self) -> Vec<bool> {
         let mut rows = vec![false; self.qp.rows.n_rows];
-        for row in &self.working {
+        for row in &self.run.working {
             match row.member {
                 Member::Hard { row } => rows[row] = true,
-                Member::Kink { soft } => rows[self.soft[soft].row] = true,
+                Member::Kink { soft } => rows[self.run.soft[soft].row] = true,
             }
         }
         rows
@@ -770,11 +717,11 @@ impl<'a> Method<'a> {
     /// Soft row `soft` as a working row, held at its current value (its margin `β` up to the
     /// activity tolerance).
     fn kink_row(&self, soft: usize) -> WorkingRow {
-        let s = &self.soft[soft];
+        let s = &self.run.soft[soft];
         WorkingRow {
             group: s.group,
             sign: s.sign,
-            rhs: s.sign * self.t[s.group],
+            rhs: s.sign * self.run.t[s.group],
             member: Member::Kink { soft },
         }
     }
@@ -787,8 +734,8 @@ impl<'a> Method<'a> {
     /// keeping it saves refactoring `K` where a slack passes through the kink and back.
     fn kink_shift(&self, row: &WorkingRow) -> f64 {
         match row.member {
-            Member::Kink { soft } if self.in_k[soft] => {
-                let s = &self.soft[soft];
+            Member::Kink { soft } if self.run.in_k[soft] => {
+                let s = &self.run.soft[soft];
                 s.h * (row.rhs - s.margin) + s.slope
             }
             _ => 0.0,
@@ -797,7 +744,7 @@ impl<'a> Method<'a> {
 
     /// `σ a_g` as a dense vector in `z`, in a spare row.
     fn dense_row(&mut self, group: usize, sign: f64) -> Vec<f64> {
-        let mut c = self.spare_rows.pop().unwrap_or_default();
+        let mut c = self.run.spare_rows.pop().unwrap_or_default();
         c.clear();
         c.resize(self.qp.n_z, 0.0);
         for &(col, v) in &self.qp.rows.groups[group].a {
@@ -811,14 +758,14 @@ impl<'a> Method<'a> {
     fn factor(&mut self) -> Result<(), Handover> {
         let qp = self.qp;
         let on = |(s, in_k): (&SoftRow, &bool)| *in_k && s.h != 0.0;
-        let any_on = self.soft.iter().zip(&self.in_k).any(on);
+        let any_on = self.run.soft.iter().zip(&self.run.in_k).any(on);
         if qp.factor_given && !self.factored && !any_on {
             // K = h_dense, whose factor the caller computed.
-            self.l.clone_from(&qp.given_factor);
+            self.run.l.clone_from(&qp.given_factor);
         } else {
-            let k = &mut self.k;
+            let k = &mut self.run.k;
             k.clone_from(self.h_dense);
-            for (s, _) in self.soft.iter().zip(&self.in_k).filter(|&p| on(p)) {
+            for (s, _) in self.run.soft.iter().zip(&self.run.in_k).filter(|&p| on(p)) {
                 let a = &qp.rows.groups[s.group].a;
                 for &(i, ai) in a {
                     let row = k.row_mut(i);
@@ -827,17 +774,17 @@ impl<'a> Method<'a> {
                     }
                 }
             }
-            if !linalg::cholesky_to(k, &mut self.l) {
+            if !linalg::cholesky_to(k, &mut self.run.l) {
                 return Err(Handover::NotPositiveDefinite);
             }
         }
         self.factored = true;
         self.linear_term();
-        let mut rows = std::mem::take(&mut self.rejoining);
+        let mut rows = std::mem::take(&mut self.run.rejoining);
         rows.clear();
-        rows.append(&mut self.working);
-        self.spare_rows.append(&mut self.v);
-        self.e.clear();
+        rows.append(&mut self.run.working);
+        self.run.spare_rows.append(&mut self.run.v);
+        self.run.e.clear();
         let mut refactor = false;
         for &row in &rows {
             if self.push(row) {
@@ -846,24 +793,24 @@ impl<'a> Method<'a> {
             // Independent before, dependent to rounding now: the others hold it in place.
             match row.member {
                 Member::Hard { row: r } => {
-                    self.in_working_set[r] = false;
-                    self.ignored.push(Blocking::Hard {
+                    self.run.in_working_set[r] = false;
+                    self.run.ignored.push(Blocking::Hard {
                         group: row.group,
                         row: r,
                         sign: row.sign,
                     });
                 }
                 Member::Kink { soft } => {
-                    self.state[soft] = SlackState::Off;
-                    self.ignored.push(Blocking::Band { soft });
+                    self.run.state[soft] = SlackState::Off;
+                    self.run.ignored.push(Blocking::Band { soft });
                     // `Off` has no penalty in `K`: factor once more without it.
-                    if std::mem::take(&mut self.in_k[soft]) && self.soft[soft].h != 0.0 {
+                    if std::mem::take(&mut self.run.in_k[soft]) && self.run.soft[soft].h != 0.0 {
                         refactor = true;
                     }
                 }
             }
         }
-        self.rejoining = rows;
+        self.run.rejoining = rows;
         if refactor {
             return self.factor();
         }
@@ -876,10 +823,10 @@ impl<'a> Method<'a> {
     /// rounding behind.
     fn linear_term(&mut self) {
         let n_z = self.qp.n_z;
-        let mut l_term = std::mem::take(&mut self.y_l);
+        let mut l_term = std::mem::take(&mut self.run.y_l);
         l_term.clear();
         l_term.extend_from_slice(&self.q[..n_z]);
-        for (s, in_k) in self.soft.iter().zip(&self.in_k) {
+        for (s, in_k) in self.run.soft.iter().zip(&self.run.in_k) {
             if *in_k {
                 let c = (s.slope - s.h * s.margin) * s.sign;
                 for &(i, ai) in &self.qp.rows.groups[s.group].a {
@@ -887,71 +834,71 @@ impl<'a> Method<'a> {
                 }
             }
         }
-        linalg::forward_substitute(&self.l, &mut l_term);
-        self.y_l = l_term;
+        linalg::forward_substitute(&self.run.l, &mut l_term);
+        self.run.y_l = l_term;
     }
 
     /// Soft row `soft`'s penalty terms enter or leave `K` and `l` (`in_k` says which). With
     /// no curvature (`h = 0`: elastic rows) only `l` changes, and with it each working row's
     /// `e`.
     fn on_changed(&mut self, soft: usize) -> Result<(), Handover> {
-        if self.soft[soft].h != 0.0 {
+        if self.run.soft[soft].h != 0.0 {
             return self.factor();
         }
         self.linear_term();
-        for (e, vi) in self.e.iter_mut().zip(&self.v) {
-            *e = linalg::dot(vi, &self.y_l);
+        for (e, vi) in self.run.e.iter_mut().zip(&self.run.v) {
+            *e = linalg::dot(vi, &self.run.y_l);
         }
         Ok(())
     }
 
     /// Adds `row` to the working set unless it depends on the rows there; says whether it did.
     fn push(&mut self, row: WorkingRow) -> bool {
-        let n = self.working.len();
+        let n = self.run.working.len();
         if n == self.qp.n_z {
             return false;
         }
         let mut v = self.dense_row(row.group, row.sign);
         let first = self.qp.first_column[row.group];
-        linalg::forward_substitute_from(&self.l, &mut v, first);
-        let mut r = self.spare_rows.pop().unwrap_or_default();
+        linalg::forward_substitute_from(&self.run.l, &mut v, first);
+        let mut r = self.run.spare_rows.pop().unwrap_or_default();
         r.clear();
-        r.extend(self.v.iter().map(|vi| linalg::dot(vi, &v)));
-        linalg::forward_substitute(&self.ls, &mut r);
+        r.extend(self.run.v.iter().map(|vi| linalg::dot(vi, &v)));
+        linalg::forward_substitute(&self.run.ls, &mut r);
         let vv = linalg::dot(&v, &v);
         let d2 = vv - linalg::dot(&r, &r);
         // (A NaN counts as dependent.)
         let dependent = d2.is_nan() || d2 <= DEPENDENCE_TOLERANCE * vv;
         if !dependent {
-            let ls_row = self.ls.row_mut(n);
+            let ls_row = self.run.ls.row_mut(n);
             ls_row[..n].copy_from_slice(&r);
             ls_row[n] = d2.sqrt();
         }
-        self.spare_rows.push(r);
+        self.run.spare_rows.push(r);
         if dependent {
-            self.spare_rows.push(v);
+            self.run.spare_rows.push(v);
             return false;
         }
-        self.e.push(linalg::dot(&v, &self.y_l));
-        self.v.push(v);
+        self.run.e.push(linalg::dot(&v, &self.run.y_l));
+        self.run.v.push(v);
         if let Member::Hard { row } = row.member {
-            self.in_working_set[row] = true;
+            self.run.in_working_set[row] = true;
         }
-        self.working.push(row);
+        self.run.working.push(row);
         true
     }
 
     /// Removes the `j`-th working row, re-triangularising the factor of `S` by Givens
     /// rotations.
     fn remove(&mut self, j: usize) {
-        delete_from_cholesky(&mut self.ls, self.working.len(), j);
-        if let Member::Hard { row } = self.working[j].member {
-            self.in_working_set[row] = false;
+        delete_from_cholesky(&mut self.run.ls, self.run.working.len(), j);
+        if let Member::Hard { row } = self.run.working[j].member {
+            self.run.in_working_set[row] = false;
         }
-        self.working.remove(j);
-        let row = self.v.remove(j);
-        self.spare_rows.push(row);
-        self.e.remove(j);
+        self.run.working.remove(j);
+        let row = self.run.v.remove(j);
+        self.run.spare_rows.push(row);
+        self.run.e.remove(j);
     }
 
     /// The minimiser of the objective in `z` on the working rows as equalities, and their
@@ -967,9 +914,10 @@ impl<'a> Method<'a> {
         } = sc;
         lambda.clear();
         lambda.extend(
-            self.working
+            self.run
+                .working
                 .iter()
-                .zip(&self.e)
+                .zip(&self.run.e)
                 .map(|(row, e)| -(e + row.rhs)),
         );
         self.solve_s(lambda);
@@ -977,42 +925,43 @@ impl<'a> Method<'a> {
         // z*(λ + δ) = z*(λ) − K⁻¹Cᵀδ, so C z*(λ + δ) = rhs for S δ = C z*(λ) − rhs.
         delta.clear();
         delta.extend(
-            self.working
+            self.run
+                .working
                 .iter()
                 .map(|row| row.sign * self.qp.rows.groups[row.group].dot(z) - row.rhs),
         );
         self.solve_s(delta);
         correction.clear();
         correction.resize(self.qp.n_z, 0.0);
-        for (vi, di) in self.v.iter().zip(delta.iter()) {
+        for (vi, di) in self.run.v.iter().zip(delta.iter()) {
             linalg::axpy(*di, vi, correction);
         }
-        linalg::back_substitute_transposed(&self.l, correction);
+        linalg::back_substitute_transposed(&self.run.l, correction);
         linalg::axpy(-1.0, correction, z);
         linalg::axpy(1.0, delta, lambda);
     }
 
     /// Overwrites `x` with `S⁻¹ x`.
     fn solve_s(&self, x: &mut [f64]) {
-        linalg::forward_substitute(&self.ls, x);
-        linalg::back_substitute_transposed(&self.ls, x);
+        linalg::forward_substitute(&self.run.ls, x);
+        linalg::back_substitute_transposed(&self.run.ls, x);
     }
 
     /// `z = −L⁻ᵀ (L⁻¹ l + V λ)`.
     fn z_of(&self, lambda: &[f64], z: &mut Vec<f64>) {
-        z.clone_from(&self.y_l);
-        for (vi, li) in self.v.iter().zip(lambda) {
+        z.clone_from(&self.run.y_l);
+        for (vi, li) in self.run.v.iter().zip(lambda) {
             linalg::axpy(*li, vi, z);
         }
-        linalg::back_substitute_transposed(&self.l, z);
+        linalg::back_substitute_transposed(&self.run.l, z);
         z.iter_mut().for_each(|v| *v = -*v);
     }
 
     /// Iterates to the solution; returns the iteration count.
     fn run(&mut self, max_iterations: usize) -> Result<u32, Handover> {
-        let mut scratch = std::mem::take(&mut self.scratch);
+        let mut scratch = std::mem::take(&mut self.run.scratch);
         let result = self.run_with(&mut scratch, max_iterations);
-        self.scratch = scratch;
+        self.run.scratch = scratch;
         result
     }
 
@@ -1023,18 +972,18 @@ impl<'a> Method<'a> {
             self.equality_minimiser(sc);
             let z_star = &sc.z;
             sc.p.clear();
-            sc.p.extend(z_star.iter().zip(&self.dz).map(|(a, b)| a - b));
+            sc.p.extend(z_star.iter().zip(&self.run.dz).map(|(a, b)| a - b));
             let p = &sc.p;
             // A step at rounding level is no step: go to the multipliers.
             let p_norm = linalg::norm_inf(p);
-            let negligible = p_norm <= 1e-13 * (1.0 + linalg::norm_inf(&self.dz));
+            let negligible = p_norm <= 1e-13 * (1.0 + linalg::norm_inf(&self.run.dz));
             qp.rows.values_into(p, &mut sc.s);
             let s = &sc.s;
             // Ratio test over the inequalities not in the working set.
             let threshold = |g: usize| 1e-12 * qp.norm1[g] * p_norm;
             let mut alpha = 1.0;
             let mut blocking: Option<(Blocking, usize)> = None;
-            let ignored = &self.ignored;
+            let ignored = &self.run.ignored;
             let lowest_index = self.lowest_index;
             let mut consider = |rise: f64, room: f64, g: usize, candidate: Blocking, id: usize| {
                 if !negligible && rise > threshold(g) && !ignored.contains(&candidate) {
@@ -1049,15 +998,15 @@ impl<'a> Method<'a> {
                 }
             };
             for &(group, row, sign) in &qp.hard {
-                if !self.in_working_set[row] && !self.elastic[row] {
-                    let room = self.b[row] - sign * self.t[group];
+                if !self.run.in_working_set[row] && !self.run.elastic[row] {
+                    let room = self.b[row] - sign * self.run.t[group];
                     let candidate = Blocking::Hard { group, row, sign };
                     consider(sign * s[group], room, group, candidate, row);
                 }
             }
-            for (soft, (sr, state)) in self.soft.iter().zip(&self.state).enumerate() {
+            for (soft, (sr, state)) in self.run.soft.iter().zip(&self.run.state).enumerate() {
                 let (g, sign) = (sr.group, sr.sign);
-                let room = sr.margin - sign * self.t[g];
+                let room = sr.margin - sign * self.run.t[g];
                 match state {
                     SlackState::Off => {
                         consider(sign * s[g], room, g, Blocking::Band { soft }, sr.row)
@@ -1073,23 +1022,23 @@ impl<'a> Method<'a> {
                 // the method moves again: it keeps drops and additions from cycling among the
                 // rows that are tight together.
                 self.lowest_index = alpha == 0.0;
-                linalg::axpy(alpha, p, &mut self.dz);
-                linalg::axpy(alpha, s, &mut self.t);
+                linalg::axpy(alpha, p, &mut self.run.dz);
+                linalg::axpy(alpha, s, &mut self.run.t);
                 let joined = match blocking {
                     Blocking::Hard { group, row, sign } => self.push(WorkingRow {
                         group,
                         sign,
-                        rhs: sign * self.t[group],
+                        rhs: sign * self.run.t[group],
                         member: Member::Hard { row },
                     }),
                     Blocking::Band { soft } | Blocking::Bound { soft } => {
                         let joined = self.push(self.kink_row(soft));
                         if joined {
-                            self.state[soft] = SlackState::Kink;
+                            self.run.state[soft] = SlackState::Kink;
                             // From `On`, a slack's penalty stays in `K` (it is constant on the
                             // kink row); an elastic row's large slope leaves `l` at once.
-                            if self.in_k[soft] && self.soft[soft].h == 0.0 {
-                                self.in_k[soft] = false;
+                            if self.run.in_k[soft] && self.run.soft[soft].h == 0.0 {
+                                self.run.in_k[soft] = false;
                                 self.on_changed(soft)?;
                             }
                         }
@@ -1099,13 +1048,13 @@ impl<'a> Method<'a> {
                 if !joined {
                     // The row depends on the working set (to rounding): it stays where the
                     // working rows hold it, so it cannot block while they stay.
-                    self.ignored.push(blocking);
+                    self.run.ignored.push(blocking);
                 }
                 continue;
             }
-            std::mem::swap(&mut self.dz, &mut sc.z);
-            linalg::axpy(1.0, &sc.s, &mut self.t);
-            for (row, li) in self.working.iter().zip(sc.lambda.iter_mut()) {
+            std::mem::swap(&mut self.run.dz, &mut sc.z);
+            linalg::axpy(1.0, &sc.s, &mut self.run.t);
+            for (row, li) in self.run.working.iter().zip(sc.lambda.iter_mut()) {
                 *li += self.kink_shift(row);
             }
             let lambda = &sc.lambda;
@@ -1115,16 +1064,16 @@ impl<'a> Method<'a> {
             let mut worst: Option<(usize, f64)> = None;
             let id = |row: &WorkingRow| match row.member {
                 Member::Hard { row } => row,
-                Member::Kink { soft } => self.soft[soft].row,
+                Member::Kink { soft } => self.run.soft[soft].row,
             };
-            for (i, (row, &li)) in self.working.iter().zip(lambda).enumerate() {
+            for (i, (row, &li)) in self.run.working.iter().zip(lambda).enumerate() {
                 let violation = match row.member {
                     Member::Hard { .. } => -li,
-                    Member::Kink { soft } => (-li).max(li - self.soft[soft].slope),
+                    Member::Kink { soft } => (-li).max(li - self.run.soft[soft].slope),
                 };
                 let better = match worst {
                     None => true,
-                    Some((j, _)) if self.lowest_index => id(row) < id(&self.working[j]),
+                    Some((j, _)) if self.lowest_index => id(row) < id(&self.run.working[j]),
                     Some((_, w)) => violation > w,
                 };
                 if violation > tolerance && better {
@@ -1132,24 +1081,24 @@ impl<'a> Method<'a> {
                 }
             }
             let Some((i, _)) = worst else {
-                self.lambda.clone_from(lambda);
+                self.run.lambda.clone_from(lambda);
                 return Ok(iteration as u32 + 1);
             };
-            self.ignored.clear();
-            match self.working[i].member {
+            self.run.ignored.clear();
+            match self.run.working[i].member {
                 Member::Hard { .. } => self.remove(i),
                 Member::Kink { soft } => {
                     let leaving_below = sc.lambda[i] < 0.0;
                     self.remove(i);
-                    self.state[soft] = if leaving_below {
+                    self.run.state[soft] = if leaving_below {
                         SlackState::Off
                     } else {
                         SlackState::On
                     };
                     // The penalty is in `K` exactly when `On`.
                     let on = !leaving_below;
-                    if self.in_k[soft] != on {
-                        self.in_k[soft] = on;
+                    if self.run.in_k[soft] != on {
+                        self.run.in_k[soft] = on;
                         self.on_changed(soft)?;
                     }
                 }
@@ -1161,10 +1110,10 @@ impl<'a> Method<'a> {
     /// The step `[z; ξ]` and the multipliers of every row; fails when an elastic row is still
     /// violated.
     fn outcome(&mut self, iterations: u32) -> Result<QpOutcome, Handover> {
-        let mut t = std::mem::take(&mut self.scratch.s);
-        self.qp.rows.values_into(&self.dz, &mut t);
+        let mut t = std::mem::take(&mut self.run.scratch.s);
+        self.qp.rows.values_into(&self.run.dz, &mut t);
         let out = self.outcome_at(iterations, &t);
-        self.scratch.s = t;
+        self.run.scratch.s = t;
         out
     }
 
@@ -1174,9 +1123,9 @@ impl<'a> Method<'a> {
         // Rows left out of the ratio test as dependent on the working set move only as far as
         // they are not quite dependent; should one have left its bound, the QP goes elsewhere.
         let violated = qp.hard.iter().any(|&(group, row, sign)| {
-            !self.elastic[row] && sign * t[group] - self.b[row] > FEASIBILITY_TOLERANCE
+            !self.run.elastic[row] && sign * t[group] - self.b[row] > FEASIBILITY_TOLERANCE
         });
-        let off_state = self.soft.iter().zip(&self.state).any(|(s, state)| {
+        let off_state = self.run.soft.iter().zip(&self.run.state).any(|(s, state)| {
             let excess = s.sign * t[s.group] - s.margin;
             match state {
                 SlackState::Off => excess > FEASIBILITY_TOLERANCE,
@@ -1188,14 +1137,14 @@ impl<'a> Method<'a> {
             return Err(Handover::Degenerate);
         }
         let mut x = Vec::with_capacity(qp.n_z + qp.n_xi);
-        x.extend_from_slice(&self.dz);
+        x.extend_from_slice(&self.run.dz);
         x.resize(qp.n_z + qp.n_xi, 0.0);
         let mut y = vec![0.0; qp.rows.n_rows];
-        for (row, &li) in self.working.iter().zip(&self.lambda) {
+        for (row, &li) in self.run.working.iter().zip(&self.run.lambda) {
             match row.member {
                 Member::Hard { row } => y[row] = li,
                 Member::Kink { soft } => {
-                    let s = &self.soft[soft];
+                    let s = &self.run.soft[soft];
                     y[s.row] = li;
                     if let Some(bound) = s.bound_row {
                         y[bound] = s.slope - li;
@@ -1203,7 +1152,7 @@ impl<'a> Method<'a> {
                 }
             }
         }
-        for (k, (s, state)) in self.soft.iter().zip(&self.state).enumerate() {
+        for (k, (s, state)) in self.run.soft.iter().zip(&self.run.state).enumerate() {
             // The excess ξ = σ aᵀz − β, zero unless `On`.
             let excess = match state {
                 SlackState::On => s.sign * t[s.group] - s.margin,
@@ -1239,31 +1188,9 @@ impl<'a> Method<'a> {
 }
 
 impl Drop for Method<'_> {
-    /// Gives the matrices back to the solver for its next QP.
+    /// Gives the storage back to the solver for its next QP.
     fn drop(&mut self) {
-        use std::mem::take;
-        let buffers = Buffers {
-            k: take(&mut self.k),
-            l: take(&mut self.l),
-            ls: take(&mut self.ls),
-            soft: take(&mut self.soft),
-            state: take(&mut self.state),
-            in_k: take(&mut self.in_k),
-            in_working_set: take(&mut self.in_working_set),
-            elastic: take(&mut self.elastic),
-            working: take(&mut self.working),
-            v: take(&mut self.v),
-            spare_rows: take(&mut self.spare_rows),
-            rejoining: take(&mut self.rejoining),
-            e: take(&mut self.e),
-            y_l: take(&mut self.y_l),
-            dz: take(&mut self.dz),
-            t: take(&mut self.t),
-            lambda: take(&mut self.lambda),
-            ignored: take(&mut self.ignored),
-            scratch: take(&mut self.scratch),
-        };
-        self.qp.buffers.replace(buffers);
+        self.qp.buffers.replace(std::mem::take(&mut self.run));
     }
 }
 
