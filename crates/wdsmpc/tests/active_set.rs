@@ -7,7 +7,7 @@ mod common;
 
 use proptest::prelude::*;
 use wdsmpc::linalg::Mat;
-use wdsmpc::ocp::{Convexification, GroupMember, OcpInstance, OcpStructure, RowGroup, RowGroups};
+use wdsmpc::ocp::{Convexification, GroupMember, OcpStructure, RowGroup, RowGroups};
 use wdsmpc::solver::active_set::ActiveSetQp;
 use wdsmpc::solver::dense_ipm::DenseIpm;
 use wdsmpc::solver::dual_active_set::{DualActiveSet, DualFailure};
@@ -218,16 +218,6 @@ fn an_infeasible_qp_is_handed_to_the_interior_point_method() {
     assert_eq!(solver.stats().handed_over, 1);
 }
 
-/// The SQP subproblem at `w` in the step form: `(H, h_diag, q, b − A w)`.
-fn step_qp(s: &OcpStructure, inst: &OcpInstance, w: &[f64]) -> (Mat, Vec<f64>, Vec<f64>, Vec<f64>) {
-    let mut h = Mat::zeros(s.n_z, s.n_z);
-    let h_diag = inst.convexified_hessian(s, w, 1e-8, true, &mut h, &mut Default::default());
-    let q = inst.gradient(s, w);
-    let aw = s.constraints.mul(w);
-    let b = inst.b.iter().zip(&aw).map(|(b, a)| b - a).collect();
-    (h, h_diag, q, b)
-}
-
 /// Checks the active-set solution of the step-form QP against its KKT conditions and against
 /// Clarabel's solution.
 fn check_against_clarabel(
@@ -328,7 +318,7 @@ proptest! {
         };
         let solver = new_solver().with_elastic_limit(usize::MAX);
         let hold = common::hold_start(s, &inst, &data);
-        let first = step_qp(s, &inst, &hold);
+        let first = common::step_qp(s, &inst, &hold);
         // The factor the convexification leaves is that of the Hessian it leaves, to the bit.
         let mut convexification = Convexification::default();
         let mut h = Mat::zeros(s.n_z, s.n_z);
@@ -385,7 +375,7 @@ proptest! {
         check_against_clarabel(s, &first, &out).map_err(|e| label("hinted first QP", e))?;
         let mut w = hold.clone();
         wdsmpc::linalg::axpy(1.0, &step.x, &mut w);
-        let second = step_qp(s, &inst, &w);
+        let second = common::step_qp(s, &inst, &w);
         let (out, elastic) = solver
             .solve_active_set(&second.0, &second.1, &second.2, &second.3)
             .map_err(|e| TestCaseError::fail(format!("{e:?}")))?;

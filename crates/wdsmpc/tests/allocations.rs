@@ -60,20 +60,6 @@ fn allocations<T>(f: impl FnOnce() -> T) -> (usize, T) {
     (ALLOCATIONS.with(Cell::get), out)
 }
 
-/// The step-form QP of the reference OCP at point `w`: `(H_z, h_ξ, q, b − A w)`.
-fn qp_at(
-    s: &wdsmpc::ocp::OcpStructure,
-    inst: &wdsmpc::ocp::OcpInstance,
-    w: &[f64],
-) -> (Mat, Vec<f64>, Vec<f64>, Vec<f64>) {
-    let mut h = Mat::zeros(s.n_z, s.n_z);
-    let h_diag = inst.convexified_hessian(s, w, 1e-8, true, &mut h, &mut Default::default());
-    let q = inst.gradient(s, w);
-    let aw = s.constraints.mul(w);
-    let b = inst.b.iter().zip(&aw).map(|(b, a)| b - a).collect();
-    (h, h_diag, q, b)
-}
-
 /// Solves `qp` twice and returns the second solve's allocations (the first sizes the storage).
 fn allocations_of_a_second_solve(
     solver: &mut ActiveSetQp,
@@ -121,7 +107,7 @@ fn a_qp_solved_again_allocates_only_its_outcome() {
         .unwrap();
         // From the hold start, which violates level bounds: the dual method.
         let mut w = common::hold_start(s, &inst, &data);
-        let (n, step) = allocations_of_a_second_solve(&mut solver, &qp_at(s, &inst, &w));
+        let (n, step) = allocations_of_a_second_solve(&mut solver, &common::step_qp(s, &inst, &w));
         assert_eq!(solver.stats().by_dual_method, 2, "{strategy:?}");
         assert!(
             n <= OUTCOME_ALLOCATIONS,
@@ -129,7 +115,7 @@ fn a_qp_solved_again_allocates_only_its_outcome() {
         );
         // From the (feasible) point its step leads to: the primal method.
         wdsmpc::linalg::axpy(1.0, &step, &mut w);
-        let (n, _) = allocations_of_a_second_solve(&mut solver, &qp_at(s, &inst, &w));
+        let (n, _) = allocations_of_a_second_solve(&mut solver, &common::step_qp(s, &inst, &w));
         assert_eq!(solver.stats().solved, 2, "{strategy:?}");
         assert!(
             n <= OUTCOME_ALLOCATIONS,

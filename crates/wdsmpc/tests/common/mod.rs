@@ -69,6 +69,20 @@ pub fn hold_start(s: &OcpStructure, inst: &OcpInstance, data: &OcpData) -> Vec<f
     inst.with_optimal_slacks(s, &s.map.reduce(&v_hold, &data.v_prev))
 }
 
+/// The SQP subproblem of the condensed OCP at `w` in the step form: `(H, h_diag, q, b − A w)`.
+pub fn step_qp(
+    s: &OcpStructure,
+    inst: &OcpInstance,
+    w: &[f64],
+) -> (wdsmpc::linalg::Mat, Vec<f64>, Vec<f64>, Vec<f64>) {
+    let mut h = wdsmpc::linalg::Mat::zeros(s.n_z, s.n_z);
+    let h_diag = inst.convexified_hessian(s, w, 1e-8, true, &mut h, &mut Default::default());
+    let q = inst.gradient(s, w);
+    let aw = s.constraints.mul(w);
+    let b = inst.b.iter().zip(&aw).map(|(b, a)| b - a).collect();
+    (h, h_diag, q, b)
+}
+
 /// One step of `mpc` from the scenario's initial levels and previous input, at step 0.
 pub fn first_step(problem: &Problem, mpc: &mut Mpc) -> MpcStep {
     let scenario = &problem.scenario;
