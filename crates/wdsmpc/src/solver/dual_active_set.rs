@@ -153,25 +153,37 @@ impl DualActiveSet {
         })
     }
 
-    /// The nonzeros of row `r`'s normal `a_r`, in the method's order `[ξ; z]`, passed to `f`.
-    fn for_each_entry(&self, r: usize, mut f: impl FnMut(usize, f64)) {
+    /// The nonzeros of row `r`'s normal `a_r` at the indices `lo..hi` of the method's order
+    /// `[ξ; z]`, passed to `f` (its `z` part first, then its slack).
+    fn for_each_entry_within(
+        &self,
+        r: usize,
+        (lo, hi): (usize, usize),
+        mut f: impl FnMut(usize, f64),
+    ) {
+        let inside = |i: usize| (lo..hi).contains(&i);
         match self.rows[r] {
             Row::Group { group, sign, slack } => {
-                for &(c, v) in &self.row_groups.groups[group].a {
-                    f(self.n_xi + c, sign * v);
+                if hi > self.n_xi {
+                    for &(c, v) in &self.row_groups.groups[group].a {
+                        if inside(self.n_xi + c) {
+                            f(self.n_xi + c, sign * v);
+                        }
+                    }
                 }
-                if let Some(k) = slack {
+                if let Some(k) = slack.filter(|&k| inside(k)) {
                     f(k, -1.0);
                 }
             }
-            Row::SlackBound { slack } => f(slack, -1.0),
+            Row::SlackBound { slack } if inside(slack) => f(slack, -1.0),
+            Row::SlackBound { .. } => {}
         }
     }
 
     /// `a_rᵀ x` (`x` in the method's order).
     fn row_value(&self, r: usize, x: &[f64]) -> f64 {
         let mut s = 0.0;
-        self.for_each_entry(r, |i, v| s += v * x[i]);
+        self.for_each_entry_within(r, (0, x.len()), |i, v| s += v * x[i]);
         s
     }
 
@@ -410,33 +422,14 @@ impl DualActiveSet {
         Ok(())
     }
 
-    /// `d = Jᵀ n_p` for the GI normal `n_p = −a_p`, each entry over its column's range (in
-    /// the order of [`Self::for_each_entry`], the terms outside being zero).
+    /// `d = Jᵀ n_p` for the GI normal `n_p = −a_p`, each entry over its column's range (the
+    /// terms outside it are zero).
     fn normal_image(&self, p: usize, d: &mut [f64]) {
         let n = self.n_z + self.n_xi;
-        let (group, sign, slack) = match self.rows[p] {
-            Row::Group { group, sign, slack } => (Some(group), sign, slack),
-            Row::SlackBound { slack } => (None, 1.0, Some(slack)),
-        };
-        let z_entries: &[(usize, f64)] = match group {
-            Some(g) => &self.row_groups.groups[g].a,
-            None => &[],
-        };
         for (col, dc) in d.iter_mut().enumerate() {
-            let (lo, hi) = self.support[col];
             let c = &self.j[col * n..(col + 1) * n];
             let mut s = 0.0;
-            if hi > self.n_xi {
-                for &(i, v) in z_entries {
-                    let i = self.n_xi + i;
-                    if (lo..hi).contains(&i) {
-                        s -= sign * v * c[i];
-                    }
-                }
-            }
-            if let Some(k) = slack.filter(|k| (lo..hi).contains(k)) {
-                s -= -c[k];
-            }
+            self.for_each_entry_within(p, self.support[col], |i, v| s -= v * c[i]);
             *dc = s;
         }
     }
