@@ -868,17 +868,14 @@ impl<'a> Method<'a> {
         let vv = linalg::dot(&v, &v);
         let d2 = vv - linalg::dot(&r, &r);
         // (A NaN counts as dependent.)
-        let dependent = d2.is_nan() || d2 <= DEPENDENCE_TOLERANCE * vv;
-        if !dependent {
-            let ls_row = self.run.ls.row_mut(n);
-            ls_row[..n].copy_from_slice(&r);
-            ls_row[n] = d2.sqrt();
-        }
-        self.run.spare_rows.push(r);
-        if dependent {
-            self.run.spare_rows.push(v);
+        if d2.is_nan() || d2 <= DEPENDENCE_TOLERANCE * vv {
+            self.run.spare_rows.extend([r, v]);
             return false;
         }
+        let ls_row = self.run.ls.row_mut(n);
+        ls_row[..n].copy_from_slice(&r);
+        ls_row[n] = d2.sqrt();
+        self.run.spare_rows.push(r);
         self.run.e.push(linalg::dot(&v, &self.run.y_l));
         self.run.v.push(v);
         if let Member::Hard { row } = row.member {
