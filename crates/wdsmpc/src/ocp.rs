@@ -341,17 +341,36 @@ impl KktResiduals {
         n_equalities: usize,
         b: &[f64],
     ) -> Self {
+        Self::of_rows(g, aty, r.iter().copied(), y, n_equalities, b)
+    }
+
+    /// [`Self::of`] with the row residuals `r` computed on the way (the same values, without
+    /// a vector of them).
+    pub fn of_rows(
+        g: &[f64],
+        aty: &[f64],
+        r: impl Iterator<Item = f64>,
+        y: &[f64],
+        n_equalities: usize,
+        b: &[f64],
+    ) -> Self {
         let gscale = 1.0 + linalg::norm_inf(g);
-        let stat: Vec<f64> = g.iter().zip(aty).map(|(a, b)| a + b).collect();
-        let mut primal = linalg::norm_inf(&r[..n_equalities]);
-        let (mut comp, mut dual): (f64, f64) = (0.0, 0.0);
-        for i in n_equalities..r.len() {
-            primal = primal.max(r[i]);
-            comp = comp.max((y[i] * r[i]).abs());
-            dual = dual.max(-y[i]);
+        let stationarity = g
+            .iter()
+            .zip(aty)
+            .fold(0.0f64, |worst, (a, b)| worst.max((a + b).abs()));
+        let (mut primal, mut comp, mut dual): (f64, f64, f64) = (0.0, 0.0, 0.0);
+        for (i, (ri, &yi)) in r.zip(y).enumerate() {
+            if i < n_equalities {
+                primal = primal.max(ri.abs());
+            } else {
+                primal = primal.max(ri);
+                comp = comp.max((yi * ri).abs());
+                dual = dual.max(-yi);
+            }
         }
         KktResiduals {
-            stationarity: linalg::norm_inf(&stat) / gscale,
+            stationarity: stationarity / gscale,
             primal: primal.max(0.0) / (1.0 + linalg::norm_inf(b)),
             complementarity: comp / gscale,
             dual: dual.max(0.0) / gscale,
@@ -484,8 +503,16 @@ impl OcpStructure {
     /// value is the sum [`Constraints::mul`] forms (up to the sign of a zero), with a quarter
     /// of the products on the level rows (four rows share each tank's group).
     pub fn row_values(&self, w: &[f64]) -> Vec<f64> {
+        let mut out = Vec::new();
+        self.row_values_into(w, &mut out);
+        out
+    }
+
+    /// [`Self::row_values`] into `out` (its storage kept).
+    pub fn row_values_into(&self, w: &[f64], out: &mut Vec<f64>) {
         let (z, xi) = w.split_at(self.n_z);
-        let mut out = vec![0.0; self.groups.n_rows];
+        out.clear();
+        out.resize(self.groups.n_rows, 0.0);
         for group in &self.groups.groups {
             let value = group.dot(z);
             for m in &group.members {
@@ -499,7 +526,6 @@ impl OcpStructure {
         for &(row, k) in &self.groups.slack_bounds {
             out[row] = -xi[k];
         }
-        out
     }
 
     /// For each row, the row of the same bound one step later (the last step's rows: their
@@ -900,13 +926,17 @@ impl OcpInstance {
                     self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).value;
             }
         }
-        let levels = self.levels(s, w);
-        for (idx, h) in levels.iter().enumerate() {
-            let e = h - s.level_ref[idx % s.n_tanks];
+        // The levels and input changes row by row (the values `levels` and `affine` give).
+        for (idx, offset) in self.gh_off.iter().enumerate() {
+            let e = s.gh_rows.row_dot(idx, z) + offset - s.level_ref[idx % s.n_tanks];
             parts.safety += s.weights.safety * e * e;
         }
-        let du = affine(&s.gd_rows, z, &self.gd_off);
-        parts.smoothness = s.weights.smoothness * linalg::dot(&du, &du);
+        let mut du2 = 0.0;
+        for (idx, offset) in self.gd_off.iter().enumerate() {
+            let du = s.gd_rows.row_dot(idx, z) + offset;
+            du2 += du * du;
+        }
+        parts.smoothness = s.weights.smoothness * du2;
         for &xi in &w[s.n_z..] {
             parts.slack += s.slack.linear * xi + s.slack.quadratic * xi * xi;
         }
@@ -919,8 +949,24 @@ impl OcpInstance {
 
     /// Gradient of the objective.
     pub fn gradient(&self, s: &OcpStructure, w: &[f64]) -> Vec<f64> {
+        let mut g = Vec::new();
+        self.gradient_into(s, w, &mut g, &mut GradientScratch::default());
+        g
+    }
+
+    /// [`Self::gradient`] into `g`, its intermediate vectors in `scratch` (both kept by the
+    /// caller from one iterate to the next).
+    pub fn gradient_into(
+        &self,
+        s: &OcpStructure,
+        w: &[f64],
+        g: &mut Vec<f64>,
+        scratch: &mut GradientScratch,
+    ) {
         let z = &w[..s.n_z];
-        let mut g = vec![0.0; s.n_w];
+        g.clear();
+        g.resize(s.n_w, 0.0);
+        let GradientScratch { rows, column_sums } = scratch;
         {
             let gz = &mut g[..s.n_z];
             for j in 0..s.horizon {
@@ -934,19 +980,23 @@ impl OcpInstance {
                     }
                 }
             }
-            let mut e = self.levels(s, w);
-            for (idx, v) in e.iter_mut().enumerate() {
+            // The levels' term: e = 2 w_s (h − h_ref), then Ghᵀ e.
+            affine_into(&s.gh_rows, z, &self.gh_off, rows);
+            for (idx, v) in rows.iter_mut().enumerate() {
                 *v = 2.0 * s.weights.safety * (*v - s.level_ref[idx % s.n_tanks]);
             }
-            linalg::axpy(1.0, &transposed_times(&s.gh_rows, &e, s.n_z), gz);
-            let mut du = affine(&s.gd_rows, z, &self.gd_off);
-            du.iter_mut().for_each(|v| *v *= 2.0 * s.weights.smoothness);
-            linalg::axpy(1.0, &transposed_times(&s.gd_rows, &du, s.n_z), gz);
+            transposed_times_into(&s.gh_rows, rows, s.n_z, column_sums);
+            linalg::axpy(1.0, column_sums, gz);
+            // The input changes' term: 2 w_d Gdᵀ Δu.
+            affine_into(&s.gd_rows, z, &self.gd_off, rows);
+            rows.iter_mut()
+                .for_each(|v| *v *= 2.0 * s.weights.smoothness);
+            transposed_times_into(&s.gd_rows, rows, s.n_z, column_sums);
+            linalg::axpy(1.0, column_sums, gz);
         }
         for i in s.n_z..s.n_w {
             g[i] = s.slack.linear + 2.0 * s.slack.quadratic * w[i];
         }
-        g
     }
 
     /// The QP Hessian at `w`, positive definite by construction. It is the exact Hessian of the
@@ -1036,16 +1086,30 @@ impl OcpInstance {
 
 /// `m z + offset`.
 fn affine(m: &RowMajor, z: &[f64], offset: &[f64]) -> Vec<f64> {
-    let mut out = m.mul(z);
-    linalg::axpy(1.0, offset, &mut out);
+    let mut out = Vec::new();
+    affine_into(m, z, offset, &mut out);
     out
 }
 
-/// `mᵀ x` (`n` columns).
-fn transposed_times(m: &RowMajor, x: &[f64], n: usize) -> Vec<f64> {
-    let mut out = vec![0.0; n];
-    m.tmul_add(x, &mut out);
-    out
+/// [`affine`] into `out`.
+fn affine_into(m: &RowMajor, z: &[f64], offset: &[f64], out: &mut Vec<f64>) {
+    m.mul_into(z, out);
+    linalg::axpy(1.0, offset, out);
+}
+
+/// `mᵀ x` (`n` columns) into `out`.
+fn transposed_times_into(m: &RowMajor, x: &[f64], n: usize, out: &mut Vec<f64>) {
+    out.clear();
+    out.resize(n, 0.0);
+    m.tmul_add(x, out);
+}
+
+/// The intermediate vectors of [`OcpInstance::gradient_into`]: a value per row of `Gh` or
+/// `Gd`, and their columns' sums.
+#[derive(Clone, Debug, Default)]
+pub struct GradientScratch {
+    rows: Vec<f64>,
+    column_sums: Vec<f64>,
 }
 
 #[cfg(test)]

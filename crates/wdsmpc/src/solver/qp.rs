@@ -98,6 +98,7 @@ impl RowMajor {
     }
 
     /// `a_r · x`.
+    #[inline]
     pub fn row_dot(&self, r: usize, x: &[f64]) -> f64 {
         let (cols, vals) = self.row(r);
         cols.iter().zip(vals).map(|(&c, v)| v * x[c]).sum()
@@ -256,8 +257,20 @@ impl Constraints {
 
 /// `Σ |r|` over the first `n_eq` residuals `r = A x − b` (equalities), `Σ r₊` over the rest.
 pub fn l1_violation(r: &[f64], n_eq: usize) -> f64 {
-    let eq: f64 = r[..n_eq].iter().map(|v| v.abs()).sum();
-    eq + r[n_eq..].iter().map(|v| v.max(0.0)).sum::<f64>()
+    l1_sum(r[..n_eq].iter().copied(), r[n_eq..].iter().copied())
+}
+
+/// [`l1_violation`] of the residuals `ax − b`, without a vector of them (the same sums).
+pub fn l1_violation_of(ax: &[f64], b: &[f64], n_eq: usize) -> f64 {
+    let residual = |(a, b): (&f64, &f64)| a - b;
+    let (eq, ineq) = (ax.iter().zip(b).take(n_eq), ax.iter().zip(b).skip(n_eq));
+    l1_sum(eq.map(residual), ineq.map(residual))
+}
+
+/// `Σ |r| over the equality rows + Σ max(r, 0) over the inequality rows`.
+fn l1_sum(eq: impl Iterator<Item = f64>, ineq: impl Iterator<Item = f64>) -> f64 {
+    let eq: f64 = eq.map(f64::abs).sum();
+    eq + ineq.map(|v| v.max(0.0)).sum::<f64>()
 }
 
 fn clarabel_settings(qp: &QpSettings) -> DefaultSettings<f64> {

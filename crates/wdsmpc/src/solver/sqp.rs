@@ -32,6 +32,10 @@ pub trait SqpProblem {
         self.objective_parts(x).total()
     }
     fn gradient(&self, x: &[f64]) -> Vec<f64>;
+    /// [`Self::gradient`] into `out` (a problem may keep what it needs for it).
+    fn gradient_into(&mut self, x: &[f64], out: &mut Vec<f64>) {
+        *out = self.gradient(x);
+    }
     fn n_rows(&self) -> usize {
         self.rows().0.n_rows()
     }
@@ -48,11 +52,14 @@ pub trait SqpProblem {
     fn row_values(&self, x: &[f64]) -> Vec<f64> {
         self.rows().0.mul(x)
     }
+    /// [`Self::row_values`] into `out`.
+    fn row_values_into(&self, x: &[f64], out: &mut Vec<f64>) {
+        *out = self.row_values(x);
+    }
     /// [`Self::violation_l1`] from the row values `ax = A x`.
     fn violation_l1_of(&self, ax: &[f64]) -> f64 {
         let (_, b, n_eq) = self.rows();
-        let r: Vec<f64> = ax.iter().zip(b).map(|(ax, b)| ax - b).collect();
-        super::qp::l1_violation(&r, n_eq)
+        super::qp::l1_violation_of(ax, b, n_eq)
     }
     fn kkt_residuals(&self, x: &[f64], y: &[f64]) -> KktResiduals {
         self.kkt_residuals_at(x, &self.gradient(x), y)
@@ -64,8 +71,9 @@ pub trait SqpProblem {
     /// [`Self::kkt_residuals_at`] from the row values `ax = A x`.
     fn kkt_residuals_of(&self, ax: &[f64], g: &[f64], y: &[f64]) -> KktResiduals {
         let (_, b, n_eq) = self.rows();
-        let r: Vec<f64> = ax.iter().zip(b).map(|(ax, b)| ax - b).collect();
-        KktResiduals::of(g, &self.rows_transposed_times(y), &r, y, n_eq, b)
+        let aty = self.rows_transposed_times(y);
+        let residuals = ax.iter().zip(b).map(|(ax, b)| ax - b);
+        KktResiduals::of_rows(g, &aty, residuals, y, n_eq, b)
     }
     /// `Aᵀ y`.
     fn rows_transposed_times(&self, y: &[f64]) -> Vec<f64> {
@@ -108,6 +116,9 @@ impl SqpProblem for CondensedSqp<'_> {
     fn row_values(&self, w: &[f64]) -> Vec<f64> {
         self.s.row_values(w)
     }
+    fn row_values_into(&self, w: &[f64], out: &mut Vec<f64>) {
+        self.s.row_values_into(w, out);
+    }
     /// Over the rows with a multiplier (the same values as `Constraints::tmul`).
     fn rows_transposed_times(&self, y: &[f64]) -> Vec<f64> {
         self.s.transposed_rows_times(y)
@@ -121,6 +132,10 @@ impl SqpProblem for CondensedSqp<'_> {
     fn gradient(&self, x: &[f64]) -> Vec<f64> {
         self.inst.gradient(self.s, x)
     }
+    fn gradient_into(&mut self, x: &[f64], out: &mut Vec<f64>) {
+        self.inst
+            .gradient_into(self.s, x, out, &mut self.ws.gradient_scratch);
+    }
     fn qp_step(&mut self, w: &[f64], aw: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome {
         let (s, inst) = (self.s, self.inst);
         let h_diag = inst.convexified_hessian(
@@ -131,7 +146,7 @@ impl SqpProblem for CondensedSqp<'_> {
             &mut self.ws.h_dense,
             &mut self.ws.convexification,
         );
-        let (q, b) = qp_data(s, inst, w, aw, g, &h_diag, self.ws);
+        qp_data(s, inst, w, aw, g, &h_diag, self.ws);
         let hint = self.ws.feasible_hint.take().filter(|_| self.ws.step_form);
         let x0: Option<Vec<f64>> = hint.map(|h| h.iter().zip(w).map(|(h, w)| h - w).collect());
         let ws = &mut *self.ws;
@@ -140,7 +155,7 @@ impl SqpProblem for CondensedSqp<'_> {
         }
         let mut qp = ws
             .qp
-            .solve_near(&ws.h_dense, &h_diag, &q, &b, x0.as_deref());
+            .solve_near(&ws.h_dense, &h_diag, &ws.q, &ws.b, x0.as_deref());
         if !self.ws.step_form {
             qp.x.iter_mut().zip(w).for_each(|(x, w)| *x -= w);
         }
@@ -167,6 +182,8 @@ pub fn solve_from(
     let mut aw = p.row_values(&w);
     let mut at_w: Option<(f64, f64)> = None;
     let mut kkt = p.kkt_residuals_of(&aw, &g, &y);
+    // The line search's trial point and its row values, kept from one iteration to the next.
+    let (mut trial, mut a_trial) = (Vec::new(), Vec::new());
     for _ in 0..settings.max_iterations {
         info.iterations += 1;
         // Linearise, build and solve the QP.
@@ -195,31 +212,32 @@ pub fn solve_from(
         let mut alpha = 1.0;
         let mut accepted = None;
         for _ in 0..=settings.max_backtracks {
-            let trial: Vec<f64> = w.iter().zip(&d).map(|(w, d)| w + alpha * d).collect();
-            let a_trial = p.row_values(&trial);
+            trial.clear();
+            trial.extend(w.iter().zip(&d).map(|(w, d)| w + alpha * d));
+            p.row_values_into(&trial, &mut a_trial);
             let (f, v) = (p.objective(&trial), p.violation_l1_of(&a_trial));
             let phi = f + mu * v;
             if phi.is_finite() && phi <= phi0 + settings.armijo * alpha * slope.min(0.0) {
-                accepted = Some((trial, Some(a_trial), phi, Some((f, v))));
+                accepted = Some((true, phi, Some((f, v))));
                 break;
             }
             alpha *= 0.5;
         }
         let extrapolating = settings.extrapolation && p.extrapolates();
-        if let Some((full, _, phi_full, _)) =
-            accepted.as_ref().filter(|_| alpha == 1.0 && extrapolating)
-        {
+        if let Some((_, phi_full, _)) = accepted.filter(|_| alpha == 1.0 && extrapolating) {
             // A full step that passes the stop test is taken as it is: the QP step is accurate
             // on the directions the model gets right, and going further would spoil them.
-            let done = p.kkt_residuals(full, &qp.y).max() <= settings.kkt_tolerance;
-            if let Some((a, trial)) =
-                extrapolate(p, &w, &d, &g, full, *phi_full, mu).filter(|_| !done)
+            let done = p.kkt_residuals(&trial, &qp.y).max() <= settings.kkt_tolerance;
+            if let Some((a, further)) =
+                extrapolate(p, &w, &d, &g, &trial, phi_full, mu).filter(|_| !done)
             {
                 alpha = a;
-                accepted = Some((trial, None, 0.0, None));
+                trial = further;
+                accepted = Some((false, 0.0, None));
             }
         }
-        let Some((next, a_next, _, known)) = accepted else {
+        // The accepted point is in `trial`, and its row values in `a_trial` when they are its.
+        let Some((rows_known, _, known)) = accepted else {
             // A step too short for the merit to tell apart from rounding: the current point is
             // a KKT point of the QP, and the QP's multipliers may already certify it.
             let kkt_qp = p.kkt_residuals_of(&aw, &g, &qp.y);
@@ -237,10 +255,14 @@ pub fn solve_from(
             break;
         };
         // Update.
-        aw = a_next.unwrap_or_else(|| p.row_values(&next));
-        w = next;
+        if rows_known {
+            std::mem::swap(&mut aw, &mut a_trial);
+        } else {
+            p.row_values_into(&trial, &mut aw);
+        }
+        std::mem::swap(&mut w, &mut trial);
         at_w = known;
-        g = p.gradient(&w);
+        p.gradient_into(&w, &mut g);
         for (yi, qi) in y.iter_mut().zip(&qp.y) {
             *yi += alpha.min(1.0) * (qi - *yi);
         }
@@ -364,7 +386,7 @@ pub fn max_step_of(rows: impl Iterator<Item = (f64, f64)>, scale: f64) -> f64 {
 /// ([`SqpWorkspace::step_form`]). In the step `d`: `min ½ dᵀBd + gᵀd s.t. A d ≤ b − A w`, whose
 /// tolerances act on the step, so that even a small last step is accurate. In `w` itself:
 /// `min ½ wᵀBw + (g − B w_k)ᵀw s.t. A w ≤ b` (in the lifted form the level term of `B` sits on
-/// the level variables, so `B w_k` adds it back).
+/// the level variables, so `B w_k` adds it back). Into `ws.q` and `ws.b`.
 fn qp_data(
     s: &OcpStructure,
     inst: &OcpInstance,
@@ -372,11 +394,15 @@ fn qp_data(
     aw: &[f64],
     g: &[f64],
     h_diag: &[f64],
-    ws: &SqpWorkspace,
-) -> (Vec<f64>, Vec<f64>) {
+    ws: &mut SqpWorkspace,
+) {
+    let (q, b) = (&mut ws.q, &mut ws.b);
+    q.clear();
+    b.clear();
     if ws.step_form {
-        let b = inst.b.iter().zip(aw).map(|(b, aw)| b - aw).collect();
-        return (g.to_vec(), b);
+        b.extend(inst.b.iter().zip(aw).map(|(b, aw)| b - aw));
+        q.extend_from_slice(g);
+        return;
     }
     let mut bw = ws.h_dense.mul_vec(&w[..s.n_z]);
     if ws.lifted {
@@ -384,8 +410,8 @@ fn qp_data(
         linalg::axpy(2.0 * s.weights.safety, &s.gh.tmul_vec(&y), &mut bw);
     }
     bw.extend(h_diag.iter().zip(&w[s.n_z..]).map(|(h, w)| h * w));
-    let q = g.iter().zip(&bw).map(|(g, b)| g - b).collect();
-    (q, inst.b.clone())
+    q.extend(g.iter().zip(&bw).map(|(g, b)| g - b));
+    b.extend_from_slice(&inst.b);
 }
 
 /// Runs the SQP from every starting point and keeps the best: converged results first, then the

@@ -5,7 +5,7 @@ use super::dense_ipm::DenseIpm;
 use super::qp::{ClarabelQp, QpSolver};
 use super::settings::{QpBackend, QpFormulation, SqpSettings};
 use crate::linalg::Mat;
-use crate::ocp::{Convexification, OcpStructure};
+use crate::ocp::{Convexification, GradientScratch, OcpStructure};
 
 pub struct SqpWorkspace {
     pub qp: Box<dyn QpSolver + Send>,
@@ -23,6 +23,11 @@ pub struct SqpWorkspace {
     pub feasible_hint: Option<Vec<f64>>,
     /// The convexification's first guess and storage, kept from one QP to the next.
     pub convexification: Convexification,
+    /// The QP's linear term and right-hand side, kept from one QP to the next.
+    pub q: Vec<f64>,
+    pub b: Vec<f64>,
+    /// The gradient's intermediate vectors, likewise.
+    pub gradient_scratch: GradientScratch,
 }
 
 impl SqpWorkspace {
@@ -73,6 +78,9 @@ impl SqpWorkspace {
             step_form,
             feasible_hint: None,
             convexification: Convexification::default(),
+            q: Vec::new(),
+            b: Vec::new(),
+            gradient_scratch: GradientScratch::default(),
         }
     }
 }
