@@ -50,11 +50,13 @@ pub trait SqpProblem {
     }
     /// `A x`: the iteration computes it once per point and passes it on (the `_of` methods).
     fn row_values(&self, x: &[f64]) -> Vec<f64> {
-        self.rows().0.mul(x)
+        let mut out = Vec::new();
+        self.row_values_into(x, &mut out);
+        out
     }
     /// [`Self::row_values`] into `out`.
     fn row_values_into(&self, x: &[f64], out: &mut Vec<f64>) {
-        *out = self.row_values(x);
+        *out = self.rows().0.mul(x);
     }
     /// [`Self::violation_l1`] from the row values `ax = A x`.
     fn violation_l1_of(&self, ax: &[f64]) -> f64 {
@@ -113,9 +115,6 @@ impl SqpProblem for CondensedSqp<'_> {
         self.ws.qp.begin();
     }
     /// `A w` by the structure's row groups (the same values as `Constraints::mul`).
-    fn row_values(&self, w: &[f64]) -> Vec<f64> {
-        self.s.row_values(w)
-    }
     fn row_values_into(&self, w: &[f64], out: &mut Vec<f64>) {
         self.s.row_values_into(w, out);
     }
