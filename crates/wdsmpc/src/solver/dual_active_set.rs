@@ -97,7 +97,9 @@ pub struct DualActiveSet {
     /// block-diagonal (a slack's column has one entry, a `z` column none in the slack rows),
     /// and the rotations mostly mix `z` columns, so most columns stay short: the products and
     /// rotations pass over their ranges only. The entries skipped are exact zeros, so every
-    /// sum and rotation gives the values it gives over the whole column.
+    /// sum and rotation gives the values it gives over the whole column. They are not stored:
+    /// outside its range a column holds whatever an earlier solve left there, and a rotation
+    /// that widens a range writes the zeros it takes in first.
     support: Vec<(usize, usize)>,
 }
 
@@ -281,7 +283,11 @@ impl DualActiveSet {
         if position != k {
             self.swap_columns(k, position);
         }
-        self.r[position * n + position] = 1.0 / h.sqrt();
+        // `R`'s column: `1/√h` on the diagonal, zeros above it (the storage holds an earlier
+        // solve's columns).
+        let column = &mut self.r[position * n..position * n + position + 1];
+        column[..position].fill(0.0);
+        column[position] = 1.0 / h.sqrt();
         let multiplier = h * (-st.x[k] - b_k);
         st.x[k] = -b_k;
         let row = self.slack_bound_rows[k];
@@ -400,9 +406,9 @@ impl DualActiveSet {
         if (0..n_z).any(|i| l_z[(i, i)] <= 0.0 || !l_z[(i, i)].is_finite()) {
             return Err(DualFailure::NotPositiveDefinite);
         }
-        self.j.clear();
+        // `J` is read only within its columns' ranges, each written below or by a rotation
+        // before it is read, and each column of `R` when its row joins: neither is cleared.
         self.j.resize(n * n, 0.0);
-        // Each column of `R` is written when its row joins, before it is read: no zeroing.
         self.r.resize(n * n, 0.0);
         self.support.clear();
         for (k, &h) in h_diag.iter().enumerate() {
@@ -508,8 +514,12 @@ impl DualActiveSet {
         let n = self.n_z + self.n_xi;
         let ((lo_a, hi_a), (lo_b, hi_b)) = (self.support[a], self.support[b]);
         let (lo, hi) = (lo_a.min(lo_b), hi_a.max(hi_b));
-        self.support[a] = (lo, hi);
-        self.support[b] = (lo, hi);
+        for (col, (lo_c, hi_c)) in [(a, (lo_a, hi_a)), (b, (lo_b, hi_b))] {
+            let column = &mut self.j[col * n..(col + 1) * n];
+            column[lo..lo_c].fill(0.0);
+            column[hi_c..hi].fill(0.0);
+            self.support[col] = (lo, hi);
+        }
         let (left, right) = self.j.split_at_mut(b * n);
         let col_a = &mut left[a * n + lo..a * n + hi];
         let col_b = &mut right[lo..hi];
@@ -595,50 +605,61 @@ mod tests {
         (rows, dense)
     }
 
-    /// On random QPs whose unconstrained minimiser violates many rows (band rows among them,
-    /// so slacks leave their bounds and `J`'s columns mix): every column of `J` is zero
-    /// outside its range, and the solution meets the KKT conditions.
+    /// A random QP on `rows` (`n_z` inputs, `n_xi` slacks) whose unconstrained minimiser
+    /// violates many rows, band rows among them: `(L_z, h_ξ, q, b)` and `H_z`. `x = 0` meets
+    /// every row.
+    fn random_qp(
+        rows: &RowGroups,
+        n_z: usize,
+        n_xi: usize,
+        rng: &mut Lcg,
+    ) -> (Mat, Vec<f64>, Vec<f64>, Vec<f64>, Mat) {
+        let mut h = Mat::zeros(n_z, n_z);
+        for i in 0..n_z {
+            for j in 0..n_z {
+                let v = 0.3 * rng.next();
+                h[(i, j)] += v;
+                h[(j, i)] += v;
+            }
+            h[(i, i)] += 2.0;
+        }
+        let h_diag: Vec<f64> = (0..n_xi).map(|_| 1.5 + rng.next()).collect();
+        let mut q: Vec<f64> = (0..n_z).map(|_| 4.0 * rng.next()).collect();
+        q.extend((0..n_xi).map(|_| 0.5 + 0.5 * rng.next()));
+        let b: Vec<f64> = (0..rows.n_rows)
+            .map(|r| {
+                if r < rows.n_rows - n_xi {
+                    0.3 + 0.3 * rng.next()
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let l = linalg::cholesky(&h).expect("diagonally dominant");
+        (l, h_diag, q, b, h)
+    }
+
+    /// On random QPs: nothing outside a column's range of `J`, nor in `R` outside what the
+    /// solve wrote, is read (with both filled with NaN before a second solve of the same QP,
+    /// the solution is the first one, to the bit), and the solution meets the KKT conditions.
     #[test]
-    fn columns_stay_zero_outside_their_ranges_and_the_solution_is_optimal() {
+    fn nothing_outside_the_ranges_is_read_and_the_solution_is_optimal() {
         let (n_z, n_xi) = (5, 4);
         let n = n_z + n_xi;
         let mut rng = Lcg(7);
         let mut slacks_on = 0;
         for _ in 0..40 {
             let (rows, a) = random_rows(n_z, n_xi, &mut rng);
-            let mut h = Mat::zeros(n_z, n_z);
-            for i in 0..n_z {
-                for j in 0..n_z {
-                    let v = 0.3 * rng.next();
-                    h[(i, j)] += v;
-                    h[(j, i)] += v;
-                }
-                h[(i, i)] += 2.0;
-            }
-            let h_diag: Vec<f64> = (0..n_xi).map(|_| 1.5 + rng.next()).collect();
-            let mut q: Vec<f64> = (0..n_z).map(|_| 4.0 * rng.next()).collect();
-            q.extend((0..n_xi).map(|_| 0.5 + 0.5 * rng.next()));
-            let b: Vec<f64> = (0..rows.n_rows)
-                .map(|r| {
-                    if r < rows.n_rows - n_xi {
-                        0.3 + 0.3 * rng.next()
-                    } else {
-                        0.0
-                    }
-                })
-                .collect();
-            let l = linalg::cholesky(&h).expect("diagonally dominant");
+            let (l, h_diag, q, b, h) = random_qp(&rows, n_z, n_xi, &mut rng);
             let mut dual = DualActiveSet::new(n_z, n_xi, &rows).unwrap();
             let out = dual
                 .solve(&l, &h_diag, &q, &b)
                 .expect("feasible: x = 0 meets every row");
-            for (col, &(lo, hi)) in dual.support.iter().enumerate() {
-                let column = &dual.j[col * n..(col + 1) * n];
-                assert!(
-                    column[..lo].iter().chain(&column[hi..]).all(|&v| v == 0.0),
-                    "column {col} has nonzeros outside {lo}..{hi}"
-                );
-            }
+            dual.j.fill(f64::NAN);
+            dual.r.fill(f64::NAN);
+            let again = dual.solve(&l, &h_diag, &q, &b).expect("the same QP");
+            assert_eq!(again.x, out.x);
+            assert_eq!(again.y, out.y);
             slacks_on += out.x[n_z..].iter().filter(|&&xi| xi > 1e-9).count();
             // H x + q + Aᵀ y = 0, A x ≤ b, y ≥ 0, y (A x − b) = 0.
             for i in 0..n {
@@ -660,5 +681,26 @@ mod tests {
             slacks_on > 10,
             "too few slacks left their bounds: {slacks_on}"
         );
+    }
+
+    /// One solver taking a sequence of QPs on the same rows (as an SQP's first QPs come to
+    /// it, step after step) gives each the solution a new solver gives, to the bit: nothing of
+    /// an earlier solve is read.
+    #[test]
+    fn a_reused_solver_solves_as_a_new_one() {
+        let (n_z, n_xi) = (5, 4);
+        let mut rng = Lcg(11);
+        let (rows, _) = random_rows(n_z, n_xi, &mut rng);
+        let mut reused = DualActiveSet::new(n_z, n_xi, &rows).unwrap();
+        for _ in 0..60 {
+            let (l, h_diag, q, b, _) = random_qp(&rows, n_z, n_xi, &mut rng);
+            let fresh = DualActiveSet::new(n_z, n_xi, &rows)
+                .unwrap()
+                .solve(&l, &h_diag, &q, &b)
+                .expect("feasible");
+            let out = reused.solve(&l, &h_diag, &q, &b).expect("feasible");
+            assert_eq!(out.x, fresh.x);
+            assert_eq!(out.y, fresh.y);
+        }
     }
 }
