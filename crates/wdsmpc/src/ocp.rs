@@ -926,16 +926,13 @@ impl OcpInstance {
                     self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).value;
             }
         }
-        // The levels and input changes row by row (the values `levels` and `affine` give).
-        for (idx, offset) in self.gh_off.iter().enumerate() {
-            let e = s.gh_rows.row_dot(idx, z) + offset - s.level_ref[idx % s.n_tanks];
+        for (idx, h) in affine_rows(&s.gh_rows, z, &self.gh_off).enumerate() {
+            let e = h - s.level_ref[idx % s.n_tanks];
             parts.safety += s.weights.safety * e * e;
         }
-        let mut du2 = 0.0;
-        for (idx, offset) in self.gd_off.iter().enumerate() {
-            let du = s.gd_rows.row_dot(idx, z) + offset;
-            du2 += du * du;
-        }
+        let du2: f64 = affine_rows(&s.gd_rows, z, &self.gd_off)
+            .map(|du| du * du)
+            .sum();
         parts.smoothness = s.weights.smoothness * du2;
         for &xi in &w[s.n_z..] {
             parts.slack += s.slack.linear * xi + s.slack.quadratic * xi * xi;
@@ -1093,8 +1090,20 @@ fn affine(m: &RowMajor, z: &[f64], offset: &[f64]) -> Vec<f64> {
 
 /// [`affine`] into `out`.
 fn affine_into(m: &RowMajor, z: &[f64], offset: &[f64], out: &mut Vec<f64>) {
-    m.mul_into(z, out);
-    linalg::axpy(1.0, offset, out);
+    out.clear();
+    out.extend(affine_rows(m, z, offset));
+}
+
+/// The entries of `m z + offset`, row by row, without a vector of them.
+fn affine_rows<'a>(
+    m: &'a RowMajor,
+    z: &'a [f64],
+    offset: &'a [f64],
+) -> impl Iterator<Item = f64> + 'a {
+    offset
+        .iter()
+        .enumerate()
+        .map(move |(r, off)| m.row_dot(r, z) + off)
 }
 
 /// `mᵀ x` (`n` columns) into `out`.
