@@ -128,12 +128,8 @@ pub trait BarrierProblem: SqpProblem {
 /// the corrector. [`SparseKkt`] is the general one; a problem with structure may bring its own.
 pub trait NewtonSystem {
     /// Factors the system of the Hessian `p_values` (upper triangle on the problem's pattern),
-    /// row `r` entering as `term(r)`.
-    fn factor(
-        &mut self,
-        p_values: &[f64],
-        term: &dyn Fn(usize) -> RowTerm,
-    ) -> Result<(), FactorisationFailed>;
+    /// row `r` entering as `terms[r]`.
+    fn factor(&mut self, p_values: &[f64], terms: &[RowTerm]) -> Result<(), FactorisationFailed>;
     /// Solves the last factored system for `rhs` (`n + m`) into `sol` (resized, its storage
     /// kept); `false` when the solution is not finite.
     fn solve_into(&mut self, rhs: &[f64], sol: &mut Vec<f64>) -> bool;
@@ -160,12 +156,8 @@ pub trait NewtonSystem {
 }
 
 impl NewtonSystem for SparseKkt {
-    fn factor(
-        &mut self,
-        p_values: &[f64],
-        term: &dyn Fn(usize) -> RowTerm,
-    ) -> Result<(), FactorisationFailed> {
-        SparseKkt::factor(self, p_values, term)
+    fn factor(&mut self, p_values: &[f64], terms: &[RowTerm]) -> Result<(), FactorisationFailed> {
+        SparseKkt::factor(self, p_values, |r| terms[r])
     }
     fn solve_into(&mut self, rhs: &[f64], sol: &mut Vec<f64>) -> bool {
         SparseKkt::solve_into(self, rhs, sol)
@@ -214,12 +206,13 @@ pub fn solve_from<P: BarrierProblem>(
     let mut status = SqpStatus::MaxIterations;
     let mut merit_weight: f64 = 0.0;
     let condensed = p.condensed_rows().to_vec();
+    let condensed_list: Vec<usize> = (0..m).filter(|&r| condensed[r]).collect();
     let mut kkt = KktResiduals::default();
     let mut converged = false;
     let max_iterations = settings.interior_point_max_iterations;
     // The iteration's vectors, kept from one iteration to the next.
     let (mut ax, mut dual, mut residual) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut weight, mut primal) = (Vec::new(), Vec::new());
+    let (mut weight, mut primal, mut terms) = (Vec::new(), Vec::new(), Vec::new());
     let mut work = NewtonWork::default();
     let (mut affine, mut step, mut candidate) = (Step::default(), Step::default(), Step::default());
     let (mut aim, mut other_aim, mut trial_y) = (Vec::new(), Vec::new(), Vec::new());
@@ -243,20 +236,19 @@ pub fn solve_from<P: BarrierProblem>(
         }
         info.iterations += 1;
         let floor = MU_FLOOR * allowed / n_ineq;
+        let (s_ineq, y_ineq) = (&it.s[n_eq..], &it.y[n_eq..]);
         weight.clear();
-        weight.extend((0..m).map(|r| if r < n_eq { 0.0 } else { it.y[r] / it.s[r] }));
+        weight.resize(n_eq, 0.0);
+        weight.extend(y_ineq.iter().zip(s_ineq).map(|(y, s)| y / s));
         primal.clear();
-        primal.extend((0..m).map(|r| residual[r] + if r < n_eq { 0.0 } else { it.s[r] }));
+        primal.extend(residual[..n_eq].iter().map(|r| r + 0.0));
+        primal.extend(residual[n_eq..].iter().zip(s_ineq).map(|(r, s)| r + s));
         dual.iter_mut().zip(&g).for_each(|(d, g)| *d += g);
         let mu = gap(&it, n_eq) / n_ineq;
-        let diagonal = |r: usize| {
-            if r < n_eq {
-                0.0
-            } else {
-                it.s[r] / it.y[r]
-            }
-        };
-        let term = |r: usize| {
+        // How each row enters the Newton system: a condensed row is left out, an equality row
+        // has no diagonal, an inequality row `s_r / y_r`.
+        terms.clear();
+        terms.extend((0..m).map(|r| {
             if condensed[r] {
                 RowTerm {
                     coupled: false,
@@ -265,10 +257,10 @@ pub fn solve_from<P: BarrierProblem>(
             } else {
                 RowTerm {
                     coupled: true,
-                    diagonal: diagonal(r),
+                    diagonal: if r < n_eq { 0.0 } else { it.s[r] / it.y[r] },
                 }
             }
-        };
+        }));
         // Near the end, the Hessian with all of the pumps' curvature where the factorisation
         // shows the step convex (the convexified one converges linearly there); else, or when
         // refused, the convexified one.
@@ -280,13 +272,13 @@ pub fn solve_from<P: BarrierProblem>(
                 if let Some(exact) = p.exact_hessian(&it.x, settings, &weight) {
                     let kkt_system = p.kkt(settings);
                     exact_taken =
-                        kkt_system.factor(&exact, &term).is_ok() && kkt_system.inertia_is_right();
+                        kkt_system.factor(&exact, &terms).is_ok() && kkt_system.inertia_is_right();
                 }
             }
         }
         if !exact_taken {
             let hessian = p.hessian(&it.x, settings, &weight);
-            if p.kkt(settings).factor(&hessian, &term).is_err() {
+            if p.kkt(settings).factor(&hessian, &terms).is_err() {
                 status = SqpStatus::QpFailed;
                 info.message = Some("interior-point KKT factorisation failed".into());
                 break;
@@ -308,7 +300,7 @@ pub fn solve_from<P: BarrierProblem>(
                 &it,
                 &primal,
                 &dual,
-                (n_eq, &condensed, &weight),
+                (n_eq, &condensed_list, &weight),
                 aim,
                 work,
                 step,
@@ -321,9 +313,9 @@ pub fn solve_from<P: BarrierProblem>(
             break;
         }
         let alpha_p = to_boundary(&it.s[n_eq..], &affine.ds[n_eq..], 1.0);
-        let alpha_d = to_boundary(&it.y[n_eq..], &affine.dy[n_eq..], 1.0);
+        let alpha_d = to_boundary(&it.y[n_eq..], &affine.dy()[n_eq..], 1.0);
         let mu_affine = (n_eq..m)
-            .map(|r| (it.s[r] + alpha_p * affine.ds[r]) * (it.y[r] + alpha_d * affine.dy[r]))
+            .map(|r| (it.s[r] + alpha_p * affine.ds[r]) * (it.y[r] + alpha_d * affine.dy()[r]))
             .sum::<f64>()
             / n_ineq;
         let sigma = (mu_affine / mu).clamp(0.0, 1.0).powi(3).max(SIGMA_MIN);
@@ -332,18 +324,14 @@ pub fn solve_from<P: BarrierProblem>(
         let target = (sigma * mu).max(floor);
         // Corrector: towards σμ, with the predictor's second-order term; where the correction
         // spoils descent, the plain Newton step towards σμ.
-        // Each step's aim per inequality row (the equality rows have none), into `buf`.
-        let aims = |buf: &mut Vec<f64>, aim: &dyn Fn(usize) -> f64| {
-            buf.clear();
-            buf.extend((0..m).map(|r| if r < n_eq { 0.0 } else { aim(r) }));
-        };
-        aims(&mut aim, &|r| {
-            it.s[r] + (affine.ds[r] * affine.dy[r] - target) / it.y[r]
+        let affine_dy = affine.dy();
+        fill_aims(&mut aim, n_eq, m, |r| {
+            it.s[r] + (affine.ds[r] * affine_dy[r] - target) / it.y[r]
         });
         let mut solved =
             newton(&aim, &mut step, &mut work) && descends(&g, &step, &it.s, target, n_eq);
         if !solved {
-            aims(&mut aim, &|r| it.s[r] - target / it.y[r]);
+            fill_aims(&mut aim, n_eq, m, |r| it.s[r] - target / it.y[r]);
             solved = newton(&aim, &mut step, &mut work);
         }
         if !solved {
@@ -355,7 +343,7 @@ pub fn solve_from<P: BarrierProblem>(
         let reach = |step: &Step| {
             (
                 to_boundary(&it.s[n_eq..], &step.ds[n_eq..], TO_BOUNDARY),
-                to_boundary(&it.y[n_eq..], &step.dy[n_eq..], TO_BOUNDARY),
+                to_boundary(&it.y[n_eq..], &step.dy()[n_eq..], TO_BOUNDARY),
             )
         };
         let (mut alpha_p, mut alpha_d) = reach(&step);
@@ -369,8 +357,9 @@ pub fn solve_from<P: BarrierProblem>(
             }
             let trial = (CORRECTOR_REACH.0 * alpha + CORRECTOR_REACH.1).min(1.0);
             let (low, high) = (CENTRALITY_BAND.0 * target, CENTRALITY_BAND.1 * target);
-            aims(&mut other_aim, &|r| {
-                let v = (it.s[r] + trial * step.ds[r]) * (it.y[r] + trial * step.dy[r]);
+            let step_dy = step.dy();
+            fill_aims(&mut other_aim, n_eq, m, |r| {
+                let v = (it.s[r] + trial * step.ds[r]) * (it.y[r] + trial * step_dy[r]);
                 let t = if v < low {
                     low - v
                 } else if v > high {
@@ -396,7 +385,7 @@ pub fn solve_from<P: BarrierProblem>(
         }
         info.qp_iterations += 1;
         // Sufficient decrease of the merit along the primal step.
-        axpy_into(&it.y, alpha_d, &step.dy, &mut trial_y);
+        axpy_into(&it.y, alpha_d, step.dy(), &mut trial_y);
         merit_weight = merit_weight.max(1.1 * linalg::norm_inf(&trial_y));
         let violation = violation_of(&primal);
         let merit_at = |f: f64, s: &[f64], scale: f64| -> f64 {
@@ -409,13 +398,13 @@ pub fn solve_from<P: BarrierProblem>(
             (merit_at(f, s, scale), f)
         };
         let phi0 = merit_at(objective, &it.s, 1.0);
-        let slope = linalg::dot(&g, &step.dx)
+        let slope = linalg::dot(&g, step.dx())
             - target * (n_eq..m).map(|r| step.ds[r] / it.s[r]).sum::<f64>()
             - merit_weight * violation;
         // The merit and objective at the accepted point, which is in `x_try`, `s_try`.
         let mut accepted: Option<(f64, f64)> = None;
         for _ in 0..=settings.max_backtracks {
-            axpy_into(&it.x, alpha_p, &step.dx, &mut x_try);
+            axpy_into(&it.x, alpha_p, step.dx(), &mut x_try);
             axpy_into(&it.s, alpha_p, &step.ds, &mut s_try);
             let (phi, f) = merit(&x_try, &s_try, 1.0 - alpha_p);
             if phi.is_finite() && (slope >= 0.0 || phi <= phi0 + settings.armijo * alpha_p * slope)
@@ -439,7 +428,7 @@ pub fn solve_from<P: BarrierProblem>(
             )
             .min(to_boundary_within(
                 &it.y[n_eq..],
-                &step.dy[n_eq..],
+                &step.dy()[n_eq..],
                 TO_BOUNDARY,
                 MAX_EXTRAPOLATION,
             ));
@@ -449,11 +438,11 @@ pub fn solve_from<P: BarrierProblem>(
                 longest
             };
             if alpha > 1.25 {
-                axpy_into(&it.x, alpha, &step.dx, &mut x_far);
+                axpy_into(&it.x, alpha, step.dx(), &mut x_far);
                 axpy_into(&it.s, alpha, &step.ds, &mut s_far);
                 let (phi, f) = merit(&x_far, &s_far, (1.0 - alpha).abs());
                 if phi.is_finite() && phi < phi1 {
-                    axpy_into(&it.y, alpha, &step.dy, &mut trial_y);
+                    axpy_into(&it.y, alpha, step.dy(), &mut trial_y);
                     std::mem::swap(&mut x_try, &mut x_far);
                     std::mem::swap(&mut s_try, &mut s_far);
                     accepted = Some((phi, f));
@@ -516,12 +505,22 @@ fn initial_iterate(a: &Constraints, b: &[f64], n_eq: usize, x0: &[f64], g0: &[f6
     }
 }
 
-/// A step in every part of the iterate.
+/// A step in every part of the iterate: `dx` and `dy` as the Newton system's solution holds
+/// them (`[dx; dy]`), `ds` beside.
 #[derive(Default)]
 struct Step {
-    dx: Vec<f64>,
+    solution: Vec<f64>,
+    n: usize,
     ds: Vec<f64>,
-    dy: Vec<f64>,
+}
+
+impl Step {
+    fn dx(&self) -> &[f64] {
+        &self.solution[..self.n]
+    }
+    fn dy(&self) -> &[f64] {
+        &self.solution[self.n..]
+    }
 }
 
 /// What [`newton_step`] writes on its way, kept from one step to the next.
@@ -529,15 +528,15 @@ struct Step {
 struct NewtonWork {
     row_rhs: Vec<f64>,
     rhs: Vec<f64>,
-    sol: Vec<f64>,
     adx: Vec<f64>,
 }
 
 /// Solves the factored system for the step whose inequality rows aim at `s_r = aim(r)` in the
 /// linearised complementarity (`aim(r) = (s∘y − target + correction)_r / y_r`), into `step`;
-/// `false` when the solve fails. `rows = (n_eq, condensed, weight)`: a condensed row is
-/// eliminated, its term `w_r a_r a_rᵀ` is in the Hessian, so its right-hand side moves into
-/// the `x` block and its `dy_r = w_r (a_r dx − rhs_r)` follows from `dx`.
+/// `false` when the solve fails. `rows = (n_eq, condensed, weight)`, `condensed` the rows
+/// eliminated (in order): such a row's term `w_r a_r a_rᵀ` is in the Hessian, so its
+/// right-hand side moves into the `x` block and its `dy_r = w_r (a_r dx − rhs_r)` follows from
+/// `dx`.
 #[allow(clippy::too_many_arguments)]
 fn newton_step(
     kkt: &mut dyn NewtonSystem,
@@ -545,7 +544,7 @@ fn newton_step(
     it: &Iterate,
     primal: &[f64],
     dual: &[f64],
-    rows: (usize, &[bool], &[f64]),
+    rows: (usize, &[usize], &[f64]),
     aim: &[f64],
     work: &mut NewtonWork,
     step: &mut Step,
@@ -553,59 +552,59 @@ fn newton_step(
     let (n_eq, condensed, weight) = rows;
     let n = it.x.len();
     let m = primal.len();
-    let NewtonWork {
-        row_rhs,
-        rhs,
-        sol,
-        adx,
-    } = work;
+    let NewtonWork { row_rhs, rhs, adx } = work;
     row_rhs.clear();
-    row_rhs.extend((0..m).map(|r| {
-        if r < n_eq {
-            -primal[r]
-        } else {
-            -primal[r] + aim[r]
-        }
-    }));
+    row_rhs.extend(primal[..n_eq].iter().map(|p| -p));
+    row_rhs.extend(primal[n_eq..].iter().zip(&aim[n_eq..]).map(|(p, a)| -p + a));
     // The condensed rows' right-hand sides, carried into the x block: Σ_r w_r rhs_r a_r.
     rhs.clear();
     rhs.extend(dual.iter().map(|d| -d));
-    for r in (0..m).filter(|&r| condensed[r]) {
+    for &r in condensed {
         let (cols, vals) = rows_of_a.row(r);
         let carried = weight[r] * row_rhs[r];
         for (&c, v) in cols.iter().zip(vals) {
             rhs[c] += v * carried;
         }
     }
-    rhs.extend((0..m).map(|r| if condensed[r] { 0.0 } else { row_rhs[r] }));
-    if !kkt.solve_into(rhs, sol) {
+    rhs.extend_from_slice(row_rhs);
+    for &r in condensed {
+        rhs[n + r] = 0.0;
+    }
+    step.n = n;
+    if !kkt.solve_into(rhs, &mut step.solution) {
         return false;
     }
-    step.dx.clear();
-    step.dx.extend_from_slice(&sol[..n]);
-    step.dy.clear();
-    step.dy.extend_from_slice(&sol[n..]);
     // `a_r dx` on the inequality rows alone (the equality rows' steps in `s` are zero), taken
     // from the solve where it computed them for a coupled row.
+    let (dx, dy) = step.solution.split_at_mut(n);
     adx.clear();
     adx.resize(n_eq, 0.0);
     match kkt.inequality_row_products() {
         Some(known) => adx.extend(known.iter().zip(n_eq..).map(|(&product, r)| {
             if product.is_nan() {
-                rows_of_a.row_dot(r, &step.dx)
+                rows_of_a.row_dot(r, dx)
             } else {
                 product
             }
         })),
-        None => adx.extend((n_eq..m).map(|r| rows_of_a.row_dot(r, &step.dx))),
+        None => adx.extend((n_eq..m).map(|r| rows_of_a.row_dot(r, dx))),
     }
-    for r in (0..m).filter(|&r| condensed[r]) {
-        step.dy[r] = weight[r] * (adx[r] - row_rhs[r]);
+    for &r in condensed {
+        dy[r] = weight[r] * (adx[r] - row_rhs[r]);
     }
     step.ds.clear();
+    step.ds.resize(n_eq, 0.0);
     step.ds
-        .extend((0..m).map(|r| if r < n_eq { 0.0 } else { -primal[r] - adx[r] }));
+        .extend(primal[n_eq..].iter().zip(&adx[n_eq..]).map(|(p, a)| -p - a));
     true
+}
+
+/// `buf[r] = aim(r)` on the inequality rows `n_eq..m`, zero on the equality rows (which have
+/// no aim).
+fn fill_aims(buf: &mut Vec<f64>, n_eq: usize, m: usize, aim: impl Fn(usize) -> f64) {
+    buf.clear();
+    buf.resize(n_eq, 0.0);
+    buf.extend((n_eq..m).map(aim));
 }
 
 /// The longest step [`solve_from`] extrapolates to, in multiples of the Newton step.
@@ -634,7 +633,11 @@ fn axpy_into(x: &[f64], alpha: f64, d: &[f64], out: &mut Vec<f64>) {
 /// The duality gap `Σ s_r y_r` over the inequality rows: how far the objective may be above the
 /// barrier problem's minimum.
 fn gap(it: &Iterate, n_eq: usize) -> f64 {
-    (n_eq..it.s.len()).map(|r| it.s[r] * it.y[r]).sum()
+    it.s[n_eq..]
+        .iter()
+        .zip(&it.y[n_eq..])
+        .map(|(s, y)| s * y)
+        .sum()
 }
 
 /// The duality gap a converged result may have: the KKT tolerance relative to the objective,
@@ -674,8 +677,12 @@ fn violation_of(primal: &[f64]) -> f64 {
 /// Whether `step` descends on the barrier part of the merit, `∇fᵀdx − target Σ ds_r / s_r < 0`
 /// (the violation term `−ν ‖r_p‖₁` only adds to the descent).
 fn descends(g: &[f64], step: &Step, s: &[f64], target: f64, n_eq: usize) -> bool {
-    let barrier: f64 = (n_eq..s.len()).map(|r| step.ds[r] / s[r]).sum();
-    linalg::dot(g, &step.dx) - target * barrier < 0.0
+    let barrier: f64 = step.ds[n_eq..]
+        .iter()
+        .zip(&s[n_eq..])
+        .map(|(d, s)| d / s)
+        .sum();
+    linalg::dot(g, step.dx()) - target * barrier < 0.0
 }
 
 #[cfg(test)]

@@ -353,15 +353,24 @@ impl ReducedKkt {
     fn solve_once(&mut self, rhs: &[f64], sol: &mut [f64]) {
         let (n, nb, nu, np, nt) = (self.n, self.nb, self.nu, self.np, self.nt);
         let mut w = std::mem::take(&mut self.work);
+        let n_eq = self.n_eq;
+        let RowMajor { start, col, val } = &self.rows;
+        // Per inequality row: how it entered the factorisation, its right-hand side and the
+        // range of its entries.
+        let inequalities = || {
+            self.terms[n_eq..]
+                .iter()
+                .zip(&rhs[n + n_eq..])
+                .zip(start[n_eq..].windows(2))
+                .map(|((t, &rhs_r), range)| (t, rhs_r, range[0]..range[1]))
+        };
         // Step 1: the inequality rows' right-hand sides move into the x block.
         w.rx.clear();
         w.rx.extend_from_slice(&rhs[..n]);
-        for r in self.n_eq..self.rows.n_rows() {
-            let t = self.terms[r];
+        for (t, rhs_r, range) in inequalities() {
             if t.coupled {
-                let scale = rhs[n + r] / t.diagonal;
-                let (cols, vals) = self.rows.row(r);
-                for (&c, v) in cols.iter().zip(vals) {
+                let scale = rhs_r / t.diagonal;
+                for (&c, v) in col[range.clone()].iter().zip(&val[range]) {
                     w.rx[c] += v * scale;
                 }
             }
@@ -443,16 +452,22 @@ impl ReducedKkt {
             }
         }
         // Step 1 back: the inequality rows' multipliers.
-        w.row_products
-            .resize(self.rows.n_rows() - self.n_eq, f64::NAN);
-        for (r, product) in (self.n_eq..).zip(w.row_products.iter_mut()) {
-            let t = self.terms[r];
-            sol[n + r] = if t.coupled {
-                *product = self.rows.row_dot(r, sol);
-                (*product - rhs[n + r]) / t.diagonal
+        w.row_products.resize(self.rows.n_rows() - n_eq, f64::NAN);
+        let (x, multipliers) = sol.split_at_mut(n);
+        for (((t, rhs_r, range), product), multiplier) in inequalities()
+            .zip(w.row_products.iter_mut())
+            .zip(&mut multipliers[n_eq..])
+        {
+            *multiplier = if t.coupled {
+                *product = col[range.clone()]
+                    .iter()
+                    .zip(&val[range])
+                    .map(|(&c, v)| v * x[c])
+                    .sum();
+                (*product - rhs_r) / t.diagonal
             } else {
                 *product = f64::NAN;
-                -rhs[n + r] / t.diagonal
+                -rhs_r / t.diagonal
             };
         }
         self.work = w;
@@ -468,15 +483,18 @@ impl ReducedKkt {
                 self.blocks[slots[1]] += value;
             }
         }
-        for r in self.n_eq..self.terms.len() {
-            let t = self.terms[r];
+        let inequalities = self.terms[self.n_eq..].iter();
+        for (t, pairs) in inequalities.zip(self.pair_start.windows(2)) {
             if !t.coupled {
                 continue;
             }
             let weight = 1.0 / t.diagonal;
-            let pairs = self.pair_start[r - self.n_eq]..self.pair_start[r - self.n_eq + 1];
-            for k in pairs {
-                self.blocks[self.pair_slot[k]] += weight * self.pair_product[k];
+            let pairs = pairs[0]..pairs[1];
+            for (&slot, product) in self.pair_slot[pairs.clone()]
+                .iter()
+                .zip(&self.pair_product[pairs])
+            {
+                self.blocks[slot] += weight * product;
             }
         }
         for k in 0..self.np * self.nt {
@@ -523,23 +541,14 @@ impl ReducedKkt {
 }
 
 impl NewtonSystem for ReducedKkt {
-    fn factor(
-        &mut self,
-        p_values: &[f64],
-        term: &dyn Fn(usize) -> RowTerm,
-    ) -> Result<(), FactorisationFailed> {
-        for (r, slot) in self.terms.iter_mut().enumerate() {
-            *slot = term(r);
-            let equality_coupled = slot.coupled && slot.diagonal == 0.0;
-            let valid = if r < self.n_eq {
-                equality_coupled
-            } else {
-                !slot.coupled || slot.diagonal > 0.0
-            };
-            if !valid {
-                return Err(FactorisationFailed);
-            }
+    fn factor(&mut self, p_values: &[f64], terms: &[RowTerm]) -> Result<(), FactorisationFailed> {
+        let (equalities, inequalities) = terms.split_at(self.n_eq);
+        let valid = equalities.iter().all(|t| t.coupled && t.diagonal == 0.0)
+            && inequalities.iter().all(|t| !t.coupled || t.diagonal > 0.0);
+        if !valid {
+            return Err(FactorisationFailed);
         }
+        self.terms.copy_from_slice(terms);
         self.eliminate_rows_and_slacks(p_values)?;
         self.assemble_reduced();
         self.reduced.factor(&self.reduced_values, |_| RowTerm {
@@ -663,7 +672,7 @@ mod tests {
         full.factor(&p_values, |r| terms[r]).expect("full factors");
         let mut reduced = ReducedKkt::new(s);
         assert!(reduced.reduced_dimension() < s.n_x / 2);
-        NewtonSystem::factor(&mut reduced, &p_values, &|r| terms[r]).expect("reduced factors");
+        NewtonSystem::factor(&mut reduced, &p_values, &terms).expect("reduced factors");
         let pattern = (&s.p_colptr[..], &s.p_rowval[..], &p_values[..]);
         let rows = s.constraints.rows();
         let residual =
@@ -715,12 +724,14 @@ mod tests {
             .map(|(c, k)| if s.p_rowval[k] == c { 2.0 } else { 0.01 })
             .collect();
         let m = s.constraints.n_rows();
-        let term = |r: usize| RowTerm {
-            coupled: r < s.n_equalities || !s.pump_bound[r],
-            diagonal: if r < s.n_equalities { 0.0 } else { 0.5 },
-        };
+        let terms: Vec<RowTerm> = (0..m)
+            .map(|r| RowTerm {
+                coupled: r < s.n_equalities || !s.pump_bound[r],
+                diagonal: if r < s.n_equalities { 0.0 } else { 0.5 },
+            })
+            .collect();
         let mut reduced = ReducedKkt::new(&s);
-        NewtonSystem::factor(&mut reduced, &p_values, &term).expect("factors");
+        NewtonSystem::factor(&mut reduced, &p_values, &terms).expect("factors");
         let mut random = Stream(7);
         let rhs: Vec<f64> = (0..s.n_x + m).map(|_| random.next() - 0.5).collect();
         let sol = NewtonSystem::solve(&mut reduced, &rhs).expect("solves");
