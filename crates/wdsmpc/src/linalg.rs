@@ -219,6 +219,14 @@ pub fn norm_inf(x: &[f64]) -> f64 {
     x.iter().fold(0.0, |m, v| m.max(v.abs()))
 }
 
+/// Whether every entry of `x` is finite. The same answer as `x.iter().all(is_finite)`, in
+/// chunks whose test has no branch per entry (the compiler vectorises it): a Newton solve checks
+/// its whole solution this way.
+pub fn all_finite(x: &[f64]) -> bool {
+    x.chunks(16)
+        .all(|chunk| chunk.iter().fold(true, |ok, v| ok & v.is_finite()))
+}
+
 /// Orthonormalises `v` against the orthonormal vectors `basis` (two passes of modified
 /// Gram–Schmidt). Returns the normalised remainder, or `None` when `v` lies in their span
 /// (relative remainder below `tol`).
@@ -585,6 +593,22 @@ pub fn back_substitute_transposed(l: &Mat, x: &mut [f64]) {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn all_finite_finds_a_non_finite_entry_anywhere() {
+        assert!(all_finite(&[]));
+        for len in [1, 15, 16, 17, 40] {
+            let v: Vec<f64> = (0..len).map(|i| i as f64 - 3.5).collect();
+            assert!(all_finite(&v), "len {len}");
+            for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                for at in [0, len / 2, len - 1] {
+                    let mut w = v.clone();
+                    w[at] = bad;
+                    assert!(!all_finite(&w), "len {len}, {bad} at {at}");
+                }
+            }
+        }
+    }
 
     fn spd_banded(n: usize, band: usize, shift: f64) -> Mat {
         let mut m = Mat::zeros(n, n);

@@ -360,14 +360,14 @@ impl KktResiduals {
             .zip(aty)
             .fold(0.0f64, |worst, (a, b)| worst.max((a + b).abs()));
         let (mut primal, mut comp, mut dual): (f64, f64, f64) = (0.0, 0.0, 0.0);
-        for (i, (ri, &yi)) in r.zip(y).enumerate() {
-            if i < n_equalities {
-                primal = primal.max(ri.abs());
-            } else {
-                primal = primal.max(ri);
-                comp = comp.max((yi * ri).abs());
-                dual = dual.max(-yi);
-            }
+        let mut rows = r.zip(y);
+        for (ri, _) in rows.by_ref().take(n_equalities) {
+            primal = primal.max(ri.abs());
+        }
+        for (ri, &yi) in rows {
+            primal = primal.max(ri);
+            comp = comp.max((yi * ri).abs());
+            dual = dual.max(-yi);
         }
         KktResiduals {
             stationarity: stationarity / gscale,

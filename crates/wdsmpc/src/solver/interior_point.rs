@@ -200,8 +200,10 @@ pub fn solve_from<P: BarrierProblem>(
     let m = b.len();
     let n_ineq = (m - n_eq).max(1) as f64;
     let mut it = initial_iterate(&a, &b, n_eq, x0, &p.gradient(x0));
-    // The objective at the iterate, carried over from the line search that accepted it.
+    // The objective and `Σ ln s_r` at the iterate, carried over from the line search that
+    // accepted it.
     let mut objective = p.objective(&it.x);
+    let mut log_slacks = log_sum(&it.s[n_eq..]);
     let mut info = SqpInfo::default();
     let mut status = SqpStatus::MaxIterations;
     let mut merit_weight: f64 = 0.0;
@@ -227,7 +229,8 @@ pub fn solve_from<P: BarrierProblem>(
         residual.extend(ax.iter().zip(&b).map(|(ax, b)| ax - b));
         kkt = KktResiduals::of(&g, &dual, &residual, &it.y, n_eq, &b);
         let allowed = gap_allowed(objective, settings.kkt_tolerance);
-        if kkt.max() <= settings.kkt_tolerance && gap(&it, n_eq) <= allowed {
+        let gap_now = gap(&it, n_eq);
+        if kkt.max() <= settings.kkt_tolerance && gap_now <= allowed {
             converged = true;
             break;
         }
@@ -244,7 +247,7 @@ pub fn solve_from<P: BarrierProblem>(
         primal.extend(residual[..n_eq].iter().map(|r| r + 0.0));
         primal.extend(residual[n_eq..].iter().zip(s_ineq).map(|(r, s)| r + s));
         dual.iter_mut().zip(&g).for_each(|(d, g)| *d += g);
-        let mu = gap(&it, n_eq) / n_ineq;
+        let mu = gap_now / n_ineq;
         // How each row enters the Newton system: a condensed row is left out, an equality row
         // has no diagonal, an inequality row `s_r / y_r`.
         terms.clear();
@@ -329,7 +332,7 @@ pub fn solve_from<P: BarrierProblem>(
             it.s[r] + (affine.ds[r] * affine_dy[r] - target) / it.y[r]
         });
         let mut solved =
-            newton(&aim, &mut step, &mut work) && descends(&g, &step, &it.s, target, n_eq);
+            newton(&aim, &mut step, &mut work) && descends(&g, &mut step, &it.s, target, n_eq);
         if !solved {
             fill_aims(&mut aim, n_eq, m, |r| it.s[r] - target / it.y[r]);
             solved = newton(&aim, &mut step, &mut work);
@@ -370,7 +373,7 @@ pub fn solve_from<P: BarrierProblem>(
                 aim[r] - t / it.y[r]
             });
             if !(newton(&other_aim, &mut candidate, &mut work)
-                && descends(&g, &candidate, &it.s, target, n_eq))
+                && descends(&g, &mut candidate, &it.s, target, n_eq))
             {
                 break;
             }
@@ -388,34 +391,34 @@ pub fn solve_from<P: BarrierProblem>(
         axpy_into(&it.y, alpha_d, step.dy(), &mut trial_y);
         merit_weight = merit_weight.max(1.1 * linalg::norm_inf(&trial_y));
         let violation = violation_of(&primal);
-        let merit_at = |f: f64, s: &[f64], scale: f64| -> f64 {
-            let barrier = log_sum(&s[n_eq..]);
-            f - target * barrier + merit_weight * scale * violation
+        // The merit from the objective `f` and `Σ ln s_r`.
+        let merit_at = |f: f64, log_s: f64, scale: f64| -> f64 {
+            f - target * log_s + merit_weight * scale * violation
         };
-        // The merit at a trial point, with the objective there.
+        // The merit at a trial point, with the objective and `Σ ln s_r` there.
         let merit = |x: &[f64], s: &[f64], scale: f64| {
-            let f = p.objective(x);
-            (merit_at(f, s, scale), f)
+            let (f, log_s) = (p.objective(x), log_sum(&s[n_eq..]));
+            (merit_at(f, log_s, scale), f, log_s)
         };
-        let phi0 = merit_at(objective, &it.s, 1.0);
-        let slope = linalg::dot(&g, step.dx())
-            - target * (n_eq..m).map(|r| step.ds[r] / it.s[r]).sum::<f64>()
-            - merit_weight * violation;
-        // The merit and objective at the accepted point, which is in `x_try`, `s_try`.
-        let mut accepted: Option<(f64, f64)> = None;
+        let phi0 = merit_at(objective, log_slacks, 1.0);
+        let (objective_slope, barrier_slope) = step.descent(&g, &it.s, n_eq);
+        let slope = objective_slope - target * barrier_slope - merit_weight * violation;
+        // The merit, objective and `Σ ln s_r` at the accepted point, which is in `x_try`,
+        // `s_try`.
+        let mut accepted: Option<(f64, f64, f64)> = None;
         for _ in 0..=settings.max_backtracks {
             axpy_into(&it.x, alpha_p, step.dx(), &mut x_try);
             axpy_into(&it.s, alpha_p, &step.ds, &mut s_try);
-            let (phi, f) = merit(&x_try, &s_try, 1.0 - alpha_p);
+            let (phi, f, log_s) = merit(&x_try, &s_try, 1.0 - alpha_p);
             if phi.is_finite() && (slope >= 0.0 || phi <= phi0 + settings.armijo * alpha_p * slope)
             {
-                accepted = Some((phi, f));
+                accepted = Some((phi, f, log_s));
                 break;
             }
             alpha_p *= 0.5;
         }
         let settled = alpha_p == 1.0 && alpha_d == 1.0 && target == floor && slope < 0.0;
-        if let Some((phi1, _)) = accepted.filter(|_| settled) {
+        if let Some((phi1, _, _)) = accepted.filter(|_| settled) {
             // The barrier has settled and the full step was taken: where the merit is flatter
             // along the step than the model, the step converges linearly; go to the minimiser
             // of the merit's parabola along it, primal and dual alike, inside the boundary.
@@ -440,23 +443,23 @@ pub fn solve_from<P: BarrierProblem>(
             if alpha > 1.25 {
                 axpy_into(&it.x, alpha, step.dx(), &mut x_far);
                 axpy_into(&it.s, alpha, &step.ds, &mut s_far);
-                let (phi, f) = merit(&x_far, &s_far, (1.0 - alpha).abs());
+                let (phi, f, log_s) = merit(&x_far, &s_far, (1.0 - alpha).abs());
                 if phi.is_finite() && phi < phi1 {
                     axpy_into(&it.y, alpha, step.dy(), &mut trial_y);
                     std::mem::swap(&mut x_try, &mut x_far);
                     std::mem::swap(&mut s_try, &mut s_far);
-                    accepted = Some((phi, f));
+                    accepted = Some((phi, f, log_s));
                 }
             }
         }
-        let Some((_, f)) = accepted else {
+        let Some((_, f, log_s)) = accepted else {
             status = SqpStatus::LineSearchFailed;
             info.message = Some(format!(
                 "interior point: no sufficient decrease (directional derivative {slope:.3e})"
             ));
             break;
         };
-        objective = f;
+        (objective, log_slacks) = (f, log_s);
         std::mem::swap(&mut it.x, &mut x_try);
         std::mem::swap(&mut it.s, &mut s_try);
         std::mem::swap(&mut it.y, &mut trial_y);
@@ -512,6 +515,8 @@ struct Step {
     solution: Vec<f64>,
     n: usize,
     ds: Vec<f64>,
+    /// [`Step::descent`], once computed.
+    descent: Option<(f64, f64)>,
 }
 
 impl Step {
@@ -520,6 +525,18 @@ impl Step {
     }
     fn dy(&self) -> &[f64] {
         &self.solution[self.n..]
+    }
+    /// The merit's slopes along the step at the iterate with gradient `g` and slacks `s`:
+    /// `∇fᵀdx` and `Σ ds_r / s_r` over the inequality rows (computed once per step).
+    fn descent(&mut self, g: &[f64], s: &[f64], n_eq: usize) -> (f64, f64) {
+        *self.descent.get_or_insert_with(|| {
+            let barrier = self.ds[n_eq..]
+                .iter()
+                .zip(&s[n_eq..])
+                .map(|(d, s)| d / s)
+                .sum();
+            (linalg::dot(g, &self.solution[..self.n]), barrier)
+        })
     }
 }
 
@@ -571,6 +588,7 @@ fn newton_step(
         rhs[n + r] = 0.0;
     }
     step.n = n;
+    step.descent = None;
     if !kkt.solve_into(rhs, &mut step.solution) {
         return false;
     }
@@ -676,13 +694,9 @@ fn violation_of(primal: &[f64]) -> f64 {
 
 /// Whether `step` descends on the barrier part of the merit, `∇fᵀdx − target Σ ds_r / s_r < 0`
 /// (the violation term `−ν ‖r_p‖₁` only adds to the descent).
-fn descends(g: &[f64], step: &Step, s: &[f64], target: f64, n_eq: usize) -> bool {
-    let barrier: f64 = step.ds[n_eq..]
-        .iter()
-        .zip(&s[n_eq..])
-        .map(|(d, s)| d / s)
-        .sum();
-    linalg::dot(g, step.dx()) - target * barrier < 0.0
+fn descends(g: &[f64], step: &mut Step, s: &[f64], target: f64, n_eq: usize) -> bool {
+    let (objective, barrier) = step.descent(g, s, n_eq);
+    objective - target * barrier < 0.0
 }
 
 #[cfg(test)]

@@ -206,7 +206,7 @@ impl SparseKkt {
             factor.solve(&mut residual);
             sol.iter_mut().zip(&residual).for_each(|(s, d)| *s += d);
         }
-        sol.iter().all(|v| v.is_finite())
+        linalg::all_finite(sol)
     }
 
     /// Whether the last factorisation met every pivot with the sign it was given (no pivot

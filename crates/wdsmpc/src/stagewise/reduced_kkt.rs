@@ -106,6 +106,8 @@ pub struct ReducedKkt {
     slack_inverse: Vec<[f64; 4]>,
     /// `C_j` (np × nb, row-major).
     cumulative: Vec<f64>,
+    /// Per step `j`, the nonzeros `(i, C_j[i])` of `C_j` in column order.
+    cumulative_terms: Vec<Vec<(usize, f64)>>,
     /// Per tank, the free actuators feeding it and their `F` coefficient.
     feeds: Vec<Vec<(usize, f64)>>,
     /// Per tank, where `F_tF_tᵀ ⊗ M_t` goes in the reduced matrix.
@@ -209,6 +211,16 @@ impl ReducedKkt {
                 cumulative[j * nb + i] += v;
             }
         }
+        let cumulative_terms = cumulative
+            .chunks(nb)
+            .map(|c| {
+                c.iter()
+                    .copied()
+                    .enumerate()
+                    .filter(|(_, v)| *v != 0.0)
+                    .collect()
+            })
+            .collect();
         let f = &s.dynamics.f_u;
         let feeds: Vec<Vec<(usize, f64)>> = (0..nt)
             .map(|t| {
@@ -329,6 +341,7 @@ impl ReducedKkt {
             curvature: vec![0.0; np * nt],
             slack_inverse: vec![[0.0; 4]; np * nt],
             cumulative,
+            cumulative_terms,
             feeds,
             tank_terms,
             actuator_slots,
@@ -517,20 +530,24 @@ impl ReducedKkt {
     /// Step 3 of the factorisation: the reduced matrix, `B̂_bb` plus each tank's
     /// `F_tF_tᵀ ⊗ M_t`.
     fn assemble_reduced(&mut self) {
-        let (nb, np, nt) = (self.nb, self.np, self.nt);
+        let (nb, nt) = (self.nb, self.nt);
         self.reduced_values.fill(0.0);
         for (&slot, &value) in self.actuator_slots.iter().zip(&self.blocks) {
             if slot != NONE {
                 self.reduced_values[slot] += value;
             }
         }
-        for t in 0..nt {
+        for t in (0..nt).filter(|&t| !self.tank_terms[t].is_empty()) {
+            // `M_t = Σ_j h̃_{j,t} C_jᵀ C_j`, over the nonzeros of each `C_j` (the terms left out
+            // are exact zeros).
             self.m_t.fill(0.0);
-            for j in 0..np {
+            for (j, c) in self.cumulative_terms.iter().enumerate() {
                 let h = self.curvature[j * nt + t];
-                let c = &self.cumulative[j * nb..(j + 1) * nb];
-                for (i, &ci) in c.iter().enumerate().filter(|(_, ci)| **ci != 0.0) {
-                    linalg::axpy(h * ci, c, &mut self.m_t[i * nb..(i + 1) * nb]);
+                for &(i, ci) in c {
+                    let (a, row) = (h * ci, &mut self.m_t[i * nb..(i + 1) * nb]);
+                    for &(k, ck) in c {
+                        row[k] += a * ck;
+                    }
                 }
             }
             for term in &self.tank_terms[t] {
@@ -564,7 +581,7 @@ impl NewtonSystem for ReducedKkt {
             sol.resize(rhs.len(), 0.0);
         }
         self.solve_once(rhs, sol);
-        sol.iter().all(|v| v.is_finite())
+        linalg::all_finite(sol)
     }
     /// Each solve passes over every row to eliminate and recover them, so a corrector costs a
     /// good part of a factorisation: on four Barcelona idib plans they saved 7 % of the
