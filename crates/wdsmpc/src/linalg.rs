@@ -215,8 +215,23 @@ pub fn axpy(a: f64, x: &[f64], y: &mut [f64]) {
     }
 }
 
+/// `max_i |x_i|`, 0 for an empty `x`, NaN entries ignored (as `f64::max` ignores them). The
+/// maximum does not depend on the order, so it is taken in four lanes the compiler vectorises:
+/// the same value as the plain fold, several times faster over the interior point's rows.
 pub fn norm_inf(x: &[f64]) -> f64 {
-    x.iter().fold(0.0, |m, v| m.max(v.abs()))
+    let mut lanes = [0.0f64; 4];
+    let mut chunks = x.chunks_exact(4);
+    for chunk in &mut chunks {
+        for (m, v) in lanes.iter_mut().zip(chunk) {
+            let a = v.abs();
+            *m = if a > *m { a } else { *m };
+        }
+    }
+    let tail = chunks
+        .remainder()
+        .iter()
+        .fold(0.0, |m: f64, v| m.max(v.abs()));
+    lanes.iter().fold(tail, |m, lane| m.max(*lane))
 }
 
 /// Whether every entry of `x` is finite. The same answer as `x.iter().all(is_finite)`, in
@@ -593,6 +608,30 @@ pub fn back_substitute_transposed(l: &Mat, x: &mut [f64]) {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn norm_inf_is_the_plain_maximum_of_the_magnitudes() {
+        let plain = |x: &[f64]| x.iter().fold(0.0, |m: f64, v| m.max(v.abs()));
+        assert_eq!(norm_inf(&[]).to_bits(), 0.0f64.to_bits());
+        assert_eq!(norm_inf(&[-0.0, -0.0]).to_bits(), 0.0f64.to_bits());
+        let specials = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -0.0];
+        for len in 1..23 {
+            let v: Vec<f64> = (0..len).map(|i| ((i * 7919) % 13) as f64 - 6.5).collect();
+            assert_eq!(norm_inf(&v).to_bits(), plain(&v).to_bits(), "len {len}");
+            for special in specials {
+                for at in [0, len / 2, len - 1] {
+                    let mut w = v.clone();
+                    w[at] = special;
+                    assert_eq!(
+                        norm_inf(&w).to_bits(),
+                        plain(&w).to_bits(),
+                        "len {len}, {special} at {at}"
+                    );
+                }
+            }
+        }
+        assert!(norm_inf(&[f64::NAN; 9]) == 0.0);
+    }
 
     #[test]
     fn all_finite_finds_a_non_finite_entry_anywhere() {
