@@ -114,7 +114,10 @@ impl RowMajor {
     /// [`Self::mul`] into `out` (its storage kept).
     pub fn mul_into(&self, x: &[f64], out: &mut Vec<f64>) {
         out.clear();
-        out.extend((0..self.n_rows()).map(|r| self.row_dot(r, x)));
+        out.extend(self.start.windows(2).map(|range| {
+            let (cols, vals) = (&self.col[range[0]..range[1]], &self.val[range[0]..range[1]]);
+            cols.iter().zip(vals).map(|(&c, v)| v * x[c]).sum::<f64>()
+        }));
     }
 
     /// The nonzeros of the dense `m`. The products sum the same terms in the same order as
@@ -244,8 +247,8 @@ impl Constraints {
     /// [`Self::tmul`] into `out` (its storage kept).
     pub fn tmul_into(&self, y: &[f64], out: &mut Vec<f64>) {
         out.clear();
-        out.extend((0..self.a.n).map(|c| {
-            let range = self.a.colptr[c]..self.a.colptr[c + 1];
+        out.extend(self.a.colptr.windows(2).map(|range| {
+            let range = range[0]..range[1];
             self.a.rowval[range.clone()]
                 .iter()
                 .zip(&self.a.nzval[range])
