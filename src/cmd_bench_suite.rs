@@ -270,6 +270,11 @@ enum Event {
         step_s: f64,
         solve_s: f64,
         sqp_iterations: usize,
+        /// Per start (`warm`, `hold`, ...), its iterations in this step (the interior point's
+        /// and, where the step went on to the SQP, the SQP's).
+        start_iterations: BTreeMap<String, usize>,
+        /// The start whose plan the step kept.
+        kept_start: String,
         status: String,
         band_violation_m: f64,
     },
@@ -328,11 +333,19 @@ pub fn run_case(config: Option<&Path>, args: &CaseArgs) -> Result<()> {
         let step = mpc.step(data);
         let step_s = t0.elapsed().as_secs_f64();
         let next = plant.rk4_step(&levels, &step.input, &demands);
+        let mut start_iterations = BTreeMap::new();
+        for report in &step.result.info.starts {
+            *start_iterations
+                .entry(report.start.name().to_string())
+                .or_default() += report.iterations;
+        }
         emit(&Event::Step {
             step: k,
             step_s,
             solve_s: step.result.info.solve_time_s,
             sqp_iterations: step.result.info.iterations,
+            start_iterations,
+            kept_start: step.result.start.name().to_string(),
             status: step.outcome.label().to_string(),
             band_violation_m: net
                 .tanks
@@ -376,6 +389,13 @@ struct CaseResult {
     max_ms: Option<f64>,
     median_solve_ms: Option<f64>,
     sqp_iterations_mean: Option<f64>,
+    /// Per start, its iterations summed over the steps.
+    iterations_by_start: BTreeMap<String, usize>,
+    /// Per step the most iterations of one start, summed over the steps: what the steps wait
+    /// for when the starts run side by side.
+    slowest_start_iterations: usize,
+    /// Per start, the steps that kept its plan.
+    steps_kept_by_start: BTreeMap<String, usize>,
     status_counts: BTreeMap<String, usize>,
     max_band_violation_m: f64,
     peak_rss_mib: Option<f64>,
@@ -497,6 +517,9 @@ fn run_child(config: Option<&Path>, case: &Case, args: &SuiteArgs) -> Result<Cas
         max_ms: None,
         median_solve_ms: None,
         sqp_iterations_mean: None,
+        iterations_by_start: BTreeMap::new(),
+        slowest_start_iterations: 0,
+        steps_kept_by_start: BTreeMap::new(),
         status_counts: BTreeMap::new(),
         max_band_violation_m: 0.0,
         peak_rss_mib: last_hwm.map(|k| k as f64 / 1024.0),
@@ -529,10 +552,17 @@ fn run_child(config: Option<&Path>, case: &Case, args: &SuiteArgs) -> Result<Cas
                 step_s,
                 solve_s,
                 sqp_iterations,
+                start_iterations,
+                kept_start,
                 status,
                 band_violation_m,
             } => {
                 r.steps_done += 1;
+                for (start, n) in start_iterations {
+                    *r.iterations_by_start.entry(start.clone()).or_default() += n;
+                }
+                r.slowest_start_iterations += start_iterations.values().max().copied().unwrap_or(0);
+                *r.steps_kept_by_start.entry(kept_start.clone()).or_default() += 1;
                 r.step_ms.push(1e3 * step_s);
                 if *step == 0 {
                     r.first_step_ms = Some(1e3 * step_s);

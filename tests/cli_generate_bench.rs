@@ -86,6 +86,25 @@ fn bench_suite_measures_cases_in_child_processes_and_writes_json() {
         assert!(c["max_ms"].as_f64().unwrap() >= c["median_ms"].as_f64().unwrap());
         // VmHWM of the child: at least the size of a running binary.
         assert!(c["peak_rss_mib"].as_f64().unwrap() > 1.0, "{c}");
+        // The starts' iterations add up to the steps' (the mean over the 3 steps), the slowest
+        // start's are between the largest start's total and all of them, and every step kept
+        // one start's plan (step 0 has a single start: without a plan the warm start is the
+        // hold start).
+        let by_start = c["iterations_by_start"].as_object().unwrap();
+        assert!(by_start.contains_key("warm"), "{c}");
+        let per_start: Vec<f64> = by_start.values().map(|v| v.as_f64().unwrap()).collect();
+        let all: f64 = per_start.iter().sum();
+        let mean = c["sqp_iterations_mean"].as_f64().unwrap();
+        assert!((all - 3.0 * mean).abs() < 1e-9, "{c}");
+        let slowest = c["slowest_start_iterations"].as_f64().unwrap();
+        assert!(slowest <= all && slowest >= per_start.iter().copied().fold(0.0, f64::max));
+        let kept: f64 = c["steps_kept_by_start"]
+            .as_object()
+            .unwrap()
+            .values()
+            .map(|v| v.as_f64().unwrap())
+            .sum();
+        assert_eq!(kept, 3.0, "{c}");
     }
     assert_eq!(cases[1]["horizon"], 48);
     assert_eq!(
