@@ -243,6 +243,8 @@ pub fn solve_from<P: BarrierProblem>(
         weight.clear();
         weight.resize(n_eq, 0.0);
         weight.extend(y_ineq.iter().zip(s_ineq).map(|(y, s)| y / s));
+        // The primal residual `A x − b + s` (no slack on the equality rows: `+ 0`, which also
+        // makes a residual of −0 a +0, as the sum with a slack would).
         primal.clear();
         primal.extend(residual[..n_eq].iter().map(|r| r + 0.0));
         primal.extend(residual[n_eq..].iter().zip(s_ineq).map(|(r, s)| r + s));

@@ -100,7 +100,13 @@ impl RowMajor {
     /// `a_r · x`.
     #[inline]
     pub fn row_dot(&self, r: usize, x: &[f64]) -> f64 {
-        let (cols, vals) = self.row(r);
+        self.entries_dot(self.start[r]..self.start[r + 1], x)
+    }
+
+    /// `Σ_k val[k] · x[col[k]]` over the entries `range` (a row's range in `start`), in order.
+    #[inline]
+    pub fn entries_dot(&self, range: std::ops::Range<usize>, x: &[f64]) -> f64 {
+        let (cols, vals) = (&self.col[range.clone()], &self.val[range]);
         cols.iter().zip(vals).map(|(&c, v)| v * x[c]).sum()
     }
 
@@ -114,10 +120,11 @@ impl RowMajor {
     /// [`Self::mul`] into `out` (its storage kept).
     pub fn mul_into(&self, x: &[f64], out: &mut Vec<f64>) {
         out.clear();
-        out.extend(self.start.windows(2).map(|range| {
-            let (cols, vals) = (&self.col[range[0]..range[1]], &self.val[range[0]..range[1]]);
-            cols.iter().zip(vals).map(|(&c, v)| v * x[c]).sum::<f64>()
-        }));
+        out.extend(
+            self.start
+                .windows(2)
+                .map(|range| self.entries_dot(range[0]..range[1], x)),
+        );
     }
 
     /// The nonzeros of the dense `m`. The products sum the same terms in the same order as

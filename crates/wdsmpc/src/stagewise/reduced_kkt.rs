@@ -472,11 +472,7 @@ impl ReducedKkt {
             .zip(&mut multipliers[n_eq..])
         {
             *multiplier = if t.coupled {
-                *product = col[range.clone()]
-                    .iter()
-                    .zip(&val[range])
-                    .map(|(&c, v)| v * x[c])
-                    .sum();
+                *product = self.rows.entries_dot(range, x);
                 (*product - rhs_r) / t.diagonal
             } else {
                 *product = f64::NAN;
