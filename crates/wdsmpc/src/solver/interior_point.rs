@@ -570,7 +570,6 @@ fn newton_step(
 ) -> bool {
     let (n_eq, condensed, weight) = rows;
     let n = it.x.len();
-    let m = primal.len();
     let NewtonWork { row_rhs, rhs, adx } = work;
     row_rhs.clear();
     row_rhs.extend(primal[..n_eq].iter().map(|p| -p));
@@ -607,7 +606,11 @@ fn newton_step(
                 product
             }
         })),
-        None => adx.extend((n_eq..m).map(|r| rows_of_a.row_dot(r, dx))),
+        None => adx.extend(
+            rows_of_a.start[n_eq..]
+                .windows(2)
+                .map(|range| rows_of_a.entries_dot(range[0]..range[1], dx)),
+        ),
     }
     for &r in condensed {
         dy[r] = weight[r] * (adx[r] - row_rhs[r]);

@@ -267,17 +267,18 @@ pub fn kkt_residual(
     let mut out = rhs.to_vec();
     let px = upper_symmetric_mul(p.0, p.1, p.2, x);
     out[..n].iter_mut().zip(&px).for_each(|(o, v)| *o -= v);
-    for (r, t) in terms.iter().enumerate() {
+    let rows = terms.iter().zip(y).zip(a_rows.start.windows(2));
+    for (r, ((t, &y_r), range)) in rows.enumerate() {
         if t.coupled {
-            let (cols, vals) = a_rows.row(r);
+            let range = range[0]..range[1];
             let mut ax = 0.0;
-            for (&c, v) in cols.iter().zip(vals) {
-                out[c] -= v * y[r];
+            for (&c, v) in a_rows.col[range.clone()].iter().zip(&a_rows.val[range]) {
+                out[c] -= v * y_r;
                 ax += v * x[c];
             }
             out[n + r] -= ax;
         }
-        out[n + r] += t.diagonal * y[r];
+        out[n + r] += t.diagonal * y_r;
     }
     out
 }
