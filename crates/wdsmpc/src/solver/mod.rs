@@ -10,6 +10,7 @@ pub mod dense_ipm;
 pub mod dual_active_set;
 pub mod info;
 pub mod interior_point;
+pub mod ldl;
 pub mod qp;
 pub mod result;
 pub mod settings;

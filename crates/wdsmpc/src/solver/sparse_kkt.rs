@@ -1,4 +1,5 @@
-//! A sparse symmetric KKT system over every row of a QP structure, factored with QDLDL.
+//! A sparse symmetric KKT system over every row of a QP structure, factored by the supernodal
+//! `LDLᵀ` of [`super::ldl`].
 //!
 //! ```text
 //! [ P    Aᵀ_C ] [ x ]   [ r_x ]
@@ -11,14 +12,12 @@
 //! analysis are done once per structure and each new `C` or `D` is a numeric refactorisation.
 //!
 //! The factorisation adds a static regularisation (`+δ` on `P`'s diagonal, `−δ` on the coupled
-//! rows) so that QDLDL never meets a zero pivot; iterative refinement against the exact system
+//! rows) so that it never meets a zero pivot; iterative refinement against the exact system
 //! removes it. The working-set QP ([`super::working_set`]) couples its working set with
 //! `D = 0`; the interior-point method ([`super::interior_point`]) couples every row, with
 //! `D = 0` on the equalities and `D = s/z` on the inequalities.
 
-use clarabel::algebra::CscMatrix;
-use clarabel::qdldl::{QDLDLFactorisation, QDLDLSettingsBuilder};
-
+use super::ldl::{PivotRegularisation, SupernodalLdl};
 use super::qp::{Constraints, RowMajor};
 use super::working_set::upper_symmetric_mul;
 use crate::linalg;
@@ -26,7 +25,14 @@ use crate::linalg;
 /// The static regularisation of the factorisation, removed by iterative refinement.
 const REGULARISATION: f64 = 1e-9;
 
-/// QDLDL could not factor the system (a zero or non-finite pivot).
+/// The dynamic regularisation: a pivot whose signed value falls below `eps` is replaced by
+/// `delta` with its sign (and the factorisation counts it: [`SparseKkt::inertia_is_right`]).
+const PIVOTS: PivotRegularisation = PivotRegularisation {
+    eps: 1e-14,
+    delta: 1e-9,
+};
+
+/// The system could not be factored (a zero pivot, or a pattern the analysis refuses).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FactorisationFailed;
 
@@ -72,11 +78,10 @@ pub struct SparseKkt {
     p_diagonal_slots: Vec<usize>,
     /// First slot of row `r`'s column (its coefficients, then its diagonal).
     row_start: Vec<usize>,
-    /// The KKT pattern, until the first factorisation takes it.
-    pattern: Option<CscMatrix<f64>>,
-    /// `0, 1, …` over the values: every value is rewritten at each refactorisation.
-    all_slots: Vec<usize>,
-    factor: Option<QDLDLFactorisation<f64>>,
+    /// The KKT pattern (upper triangle, CSC), analysed at the first factorisation.
+    colptr: Vec<usize>,
+    rowval: Vec<usize>,
+    factor: Option<SupernodalLdl>,
     refinement: Refinement,
 }
 
@@ -119,7 +124,6 @@ impl SparseKkt {
             colptr.push(rowval.len());
         }
         let nnz = rowval.len();
-        let pattern = CscMatrix::new(n + m, n + m, colptr, rowval, vec![0.0; nnz]);
         let n_p = p_rowval.len();
         SparseKkt {
             n,
@@ -138,8 +142,8 @@ impl SparseKkt {
             p_slots,
             p_diagonal_slots,
             row_start,
-            pattern: Some(pattern),
-            all_slots: (0..nnz).collect(),
+            colptr,
+            rowval,
             factor: None,
             refinement,
         }
@@ -190,7 +194,7 @@ impl SparseKkt {
     /// [`Self::solve`] into `sol` (its storage kept); `false` when there is no factorisation
     /// or the solution is not finite.
     pub fn solve_into(&mut self, rhs: &[f64], sol: &mut Vec<f64>) -> bool {
-        let Some(factor) = self.factor.as_mut() else {
+        let Some(factor) = self.factor.as_mut().filter(|f| f.is_factored()) else {
             return false;
         };
         sol.clear();
@@ -214,7 +218,7 @@ impl SparseKkt {
     pub fn inertia_is_right(&self) -> bool {
         self.factor
             .as_ref()
-            .is_some_and(|f| f.regularize_count() == 0)
+            .is_some_and(|f| f.is_factored() && f.regularised() == 0)
     }
 
     /// `rhs − K [x; y]` with `K` the system without the regularisation.
@@ -225,30 +229,16 @@ impl SparseKkt {
 
     /// Numeric factorisation of the current values; the symbolic one at the first call.
     fn factor_current(&mut self) -> Result<(), FactorisationFailed> {
-        if let Some(factor) = self.factor.as_mut() {
-            factor.update_values(&self.all_slots, &self.values);
-            return factor.refactor().map_err(|_| FactorisationFailed);
+        if self.factor.is_none() {
+            let mut signs = vec![1_i8; self.n];
+            signs.extend(std::iter::repeat_n(-1_i8, self.a_rows.n_rows()));
+            let analysis = SupernodalLdl::new(&self.colptr, &self.rowval, &signs, PIVOTS)?;
+            self.factor = Some(analysis);
         }
-        let mut kkt = self.pattern.take().ok_or(FactorisationFailed)?;
-        kkt.nzval.copy_from_slice(&self.values);
-        let mut signs = vec![1_i8; self.n];
-        signs.extend(std::iter::repeat_n(-1_i8, self.a_rows.n_rows()));
-        let settings = QDLDLSettingsBuilder::default()
-            .Dsigns(signs)
-            .regularize_eps(1e-14)
-            .regularize_delta(1e-9)
-            .build()
-            .map_err(|_| FactorisationFailed)?;
-        match QDLDLFactorisation::new(&kkt, Some(settings)) {
-            Ok(factor) => {
-                self.factor = Some(factor);
-                Ok(())
-            }
-            Err(_) => {
-                self.pattern = Some(kkt);
-                Err(FactorisationFailed)
-            }
-        }
+        self.factor
+            .as_mut()
+            .expect("analysed above")
+            .factor(&self.values)
     }
 }
 

@@ -1,0 +1,835 @@
+//! A supernodal `LDLᵀ` factorisation of sparse symmetric quasidefinite matrices: the
+//! factorisation behind [`super::sparse_kkt::SparseKkt`].
+//!
+//! QDLDL factors row by row, with one scattered update per multiply–add; on the Barcelona-size
+//! Newton system that is some 12 instructions per multiply–add, and most of the arithmetic
+//! (93 %) sits in the few hundred trailing columns that fill in. Here the columns are grouped
+//! into *supernodes*: runs of consecutive columns whose patterns below the diagonal nest
+//! (`pattern(j) = {j+1} ∪ pattern(j+1)`), each stored as one dense column-major panel over
+//! its rows. The factorisation is left-looking:
+//!
+//! 1. a supernode's panel starts as its columns of the (permuted) matrix;
+//! 2. each earlier supernode that has rows among its columns subtracts its contribution
+//!    `L_K D_K L_Kᵀ`, formed column by column in a dense buffer and scattered once per entry;
+//! 3. the panel is factored densely: its diagonal block into `L D Lᵀ`, its rows below scaled.
+//!
+//! The ordering is QDLDL's (AMD with its default settings, on the same pattern), and so is the
+//! handling of pivots: each pivot is given a sign, and one whose signed value falls below
+//! `eps` is replaced by `delta` of that sign and counted ([`SupernodalLdl::regularised`]).
+//! The symbolic analysis is done once per pattern; each [`SupernodalLdl::factor`] is numeric.
+//! The solves walk a copy of `L` compressed by column, as QDLDL's do.
+//!
+//! On the Barcelona-size Newton systems (one refactorisation timed beside QDLDL's on the same
+//! matrix): `none` at Np = 24 2.07–2.10 ms against 2.52–2.54, at Np = 168 102–105 ms against
+//! 356–381; the reduced system of idib 0.094 ms against 0.169–0.199. The solves take as long as
+//! QDLDL's (0.204–0.209 ms against 0.220–0.228 at Np = 24).
+
+use super::sparse_kkt::FactorisationFailed;
+
+/// No entry: the end of a linked list.
+const NONE: usize = usize::MAX;
+
+/// How a pivot whose signed value is below `eps` is replaced: by `delta` with its sign.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PivotRegularisation {
+    pub eps: f64,
+    pub delta: f64,
+}
+
+/// The symbolic analysis and the numeric factor of one pattern.
+#[derive(Debug)]
+pub struct SupernodalLdl {
+    n: usize,
+    /// `perm[new] = old`.
+    perm: Vec<usize>,
+    /// Each pivot's sign, in the new order.
+    signs: Vec<f64>,
+    regularisation: PivotRegularisation,
+    /// First column of each supernode, and `n` at the end.
+    first: Vec<usize>,
+    /// Where each supernode's rows start in `rows`, and their end at the end.
+    rows_start: Vec<usize>,
+    /// Each supernode's rows (new order): its own columns, then the rows below them, ascending.
+    rows: Vec<usize>,
+    /// Where each supernode's panel starts in `panels`.
+    panel_start: Vec<usize>,
+    /// The panels, column-major over each supernode's rows; the part above the diagonal unused.
+    panels: Vec<f64>,
+    /// The supernode of each column.
+    supernode_of: Vec<usize>,
+    /// The same entries as a compact CSC matrix, copied after each factorisation: the solves
+    /// walk it.
+    l_colptr: Vec<usize>,
+    l_rows: Vec<usize>,
+    l_values: Vec<f64>,
+    /// The slot in `panels` of each entry of `l_values`.
+    l_source: Vec<usize>,
+    /// The slot in `panels` of each entry of the input pattern.
+    input_slot: Vec<usize>,
+    d: Vec<f64>,
+    d_inv: Vec<f64>,
+    regularised: usize,
+    positive: usize,
+    factored: bool,
+    work: Workspace,
+}
+
+/// The factorisation's and the solve's scratch space, kept from call to call.
+#[derive(Debug, Default)]
+struct Workspace {
+    /// Row → its position in the rows of the supernode being factored.
+    position: Vec<usize>,
+    /// Per supernode, the first supernode waiting to update it; per supernode, the next in
+    /// the list it waits in, and its first row not yet used for an update.
+    head: Vec<usize>,
+    link: Vec<usize>,
+    next_row: Vec<usize>,
+    /// The update's rows as positions in the target's rows.
+    relative: Vec<usize>,
+    /// One column of an update.
+    column: Vec<f64>,
+    /// The multipliers `d_q L[a, q]` of one update column.
+    coefficients: Vec<f64>,
+    /// The permuted right-hand side.
+    x: Vec<f64>,
+}
+
+impl SupernodalLdl {
+    /// The symbolic analysis of the symmetric matrix whose upper triangle has the CSC pattern
+    /// `(colptr, rowval)` (a diagonal entry in every column), the pivot of column `j` to
+    /// have the sign of `signs[j]`.
+    pub fn new(
+        colptr: &[usize],
+        rowval: &[usize],
+        signs: &[i8],
+        regularisation: PivotRegularisation,
+    ) -> Result<Self, FactorisationFailed> {
+        let n = colptr.len().checked_sub(1).ok_or(FactorisationFailed)?;
+        let upper = (0..n).all(|c| rowval[colptr[c]..colptr[c + 1]].iter().all(|&r| r <= c));
+        if signs.len() != n || !upper || colptr[n] != rowval.len() {
+            return Err(FactorisationFailed);
+        }
+        let (perm, iperm) = if n == 0 {
+            (Vec::new(), Vec::new())
+        } else {
+            let (perm, iperm, _) = amd::order(n, colptr, rowval, &amd::Control::default())
+                .map_err(|_| FactorisationFailed)?;
+            (perm, iperm)
+        };
+        // Each input entry as (column, row) of the permuted lower triangle.
+        let mut entries = Vec::with_capacity(rowval.len());
+        for c in 0..n {
+            for &r in &rowval[colptr[c]..colptr[c + 1]] {
+                let (a, b) = (iperm[r], iperm[c]);
+                entries.push((a.min(b), a.max(b)));
+            }
+        }
+        let lower = Pattern::of(n, entries.iter().copied());
+        let upper = Pattern::of(n, entries.iter().map(|&(col, row)| (row, col)));
+        let parent = elimination_tree(&upper);
+        let column_rows = column_patterns(&lower, &parent);
+        let first = fundamental_supernodes(&parent, &column_rows);
+        let n_supernodes = first.len() - 1;
+        let mut supernode_of = vec![0; n];
+        let (mut rows_start, mut rows) = (vec![0], Vec::new());
+        let mut panel_start = vec![0];
+        for s in 0..n_supernodes {
+            let (f, l) = (first[s], first[s + 1]);
+            supernode_of[f..l].iter_mut().for_each(|v| *v = s);
+            rows.extend(f..l);
+            rows.extend_from_slice(&column_rows[l - 1]);
+            rows_start.push(rows.len());
+            let height = rows.len() - rows_start[s];
+            panel_start.push(panel_start[s] + height * (l - f));
+        }
+        let input_slot = entries
+            .iter()
+            .map(|&(col, row)| {
+                let s = supernode_of[col];
+                let own = &rows[rows_start[s]..rows_start[s + 1]];
+                let position = own.binary_search(&row).expect("a row of its supernode");
+                panel_start[s] + (col - first[s]) * own.len() + position
+            })
+            .collect();
+        let panels = vec![0.0; panel_start[n_supernodes]];
+        // The solves' copy of L's entries below the diagonal, compressed by column as QDLDL
+        // keeps them, and where each entry sits in the panels.
+        let mut l_colptr = vec![0];
+        let (mut l_rows, mut l_source) = (Vec::new(), Vec::new());
+        for s in 0..n_supernodes {
+            let own = &rows[rows_start[s]..rows_start[s + 1]];
+            let height = own.len();
+            for q in 0..first[s + 1] - first[s] {
+                let column = panel_start[s] + q * height;
+                l_rows.extend_from_slice(&own[q + 1..]);
+                l_source.extend(column + q + 1..column + height);
+                l_colptr.push(l_rows.len());
+            }
+        }
+        let work = Workspace {
+            position: vec![0; n],
+            head: vec![NONE; n_supernodes],
+            link: vec![NONE; n_supernodes],
+            next_row: vec![0; n_supernodes],
+            ..Workspace::default()
+        };
+        Ok(SupernodalLdl {
+            n,
+            signs: perm.iter().map(|&old| f64::from(signs[old])).collect(),
+            perm,
+            regularisation,
+            first,
+            rows_start,
+            rows,
+            panel_start,
+            panels,
+            supernode_of,
+            l_colptr,
+            l_values: vec![0.0; l_rows.len()],
+            l_rows,
+            l_source,
+            input_slot,
+            d: vec![0.0; n],
+            d_inv: vec![0.0; n],
+            regularised: 0,
+            positive: 0,
+            factored: false,
+            work,
+        })
+    }
+
+    /// The number of nonzeros of `L` below the diagonal (as stored: every supernode's
+    /// panel below its diagonal).
+    pub fn factor_nonzeros(&self) -> usize {
+        (0..self.n_supernodes())
+            .map(|s| {
+                let (w, h) = (self.width(s), self.height(s));
+                w * h - w * (w + 1) / 2
+            })
+            .sum()
+    }
+
+    /// Whether the last factorisation succeeded (so that [`Self::solve`] may be called).
+    pub fn is_factored(&self) -> bool {
+        self.factored
+    }
+
+    /// How many pivots the last factorisation replaced by the regularisation.
+    pub fn regularised(&self) -> usize {
+        self.regularised
+    }
+
+    /// How many pivots of the last factorisation were positive.
+    pub fn positive_pivots(&self) -> usize {
+        self.positive
+    }
+
+    fn n_supernodes(&self) -> usize {
+        self.first.len() - 1
+    }
+
+    fn width(&self, s: usize) -> usize {
+        self.first[s + 1] - self.first[s]
+    }
+
+    fn height(&self, s: usize) -> usize {
+        self.rows_start[s + 1] - self.rows_start[s]
+    }
+
+    /// Factors the matrix of the analysed pattern with `values` (one per entry of the
+    /// pattern, in its order); `Err` on a zero pivot.
+    pub fn factor(&mut self, values: &[f64]) -> Result<(), FactorisationFailed> {
+        self.factored = false;
+        if values.len() != self.input_slot.len() {
+            return Err(FactorisationFailed);
+        }
+        self.panels.iter_mut().for_each(|v| *v = 0.0);
+        for (&slot, &v) in self.input_slot.iter().zip(values) {
+            self.panels[slot] += v;
+        }
+        self.regularised = 0;
+        self.positive = 0;
+        self.work.head.iter_mut().for_each(|h| *h = NONE);
+        for s in 0..self.n_supernodes() {
+            self.gather_updates(s);
+            self.factor_panel(s)?;
+            // Wait for the supernode of the first row below the panel.
+            let (w, h) = (self.width(s), self.height(s));
+            if h > w {
+                let target = self.supernode_of[self.rows[self.rows_start[s] + w]];
+                self.work.next_row[s] = w;
+                self.work.link[s] = self.work.head[target];
+                self.work.head[target] = s;
+            }
+        }
+        for (v, &slot) in self.l_values.iter_mut().zip(&self.l_source) {
+            *v = self.panels[slot];
+        }
+        self.factored = true;
+        Ok(())
+    }
+
+    /// Subtracts from supernode `s`'s panel the contributions `L_K D_K L_Kᵀ` of every earlier
+    /// supernode `K` with rows among its columns.
+    fn gather_updates(&mut self, s: usize) {
+        let (f, l) = (self.first[s], self.first[s + 1]);
+        let own_rows = &self.rows[self.rows_start[s]..self.rows_start[s + 1]];
+        let height = own_rows.len();
+        for (i, &r) in own_rows.iter().enumerate() {
+            self.work.position[r] = i;
+        }
+        let (before, own) = self.panels.split_at_mut(self.panel_start[s]);
+        let mut k = std::mem::replace(&mut self.work.head[s], NONE);
+        while k != NONE {
+            let next = self.work.link[k];
+            let k_rows = &self.rows[self.rows_start[k]..self.rows_start[k + 1]];
+            let (k_first, k_width, k_height) = (
+                self.first[k],
+                self.first[k + 1] - self.first[k],
+                k_rows.len(),
+            );
+            let k_panel = &before[self.panel_start[k]..self.panel_start[k] + k_width * k_height];
+            let start = self.work.next_row[k];
+            let end = start + k_rows[start..].iter().take_while(|&&r| r < l).count();
+            if k_width == 1 {
+                // One column: each entry scattered straight into place.
+                let l_k = k_panel;
+                let d_k = self.d[k_first];
+                for a in start..end {
+                    let coefficient = l_k[a] * d_k;
+                    let target = &mut own[(k_rows[a] - f) * height..(k_rows[a] - f + 1) * height];
+                    for (&r, l) in k_rows[a..].iter().zip(&l_k[a..]) {
+                        target[self.work.position[r]] -= l * coefficient;
+                    }
+                }
+            } else {
+                self.work.relative.clear();
+                self.work
+                    .relative
+                    .extend(k_rows[start..].iter().map(|&r| self.work.position[r]));
+                for a in start..end {
+                    // Column `a` of the update: Σ_q L_K[b, q] d_q L_K[a, q] over rows b ≥ a,
+                    // subtracted from a zeroed column and added back in place.
+                    let coefficients = &mut self.work.coefficients;
+                    coefficients.clear();
+                    coefficients.extend(
+                        (0..k_width).map(|q| k_panel[q * k_height + a] * self.d[k_first + q]),
+                    );
+                    let column = &mut self.work.column;
+                    column.clear();
+                    column.resize(k_height - a, 0.0);
+                    subtract_columns(column, k_panel, k_height, a, coefficients);
+                    let target = &mut own[(k_rows[a] - f) * height..(k_rows[a] - f + 1) * height];
+                    for (&p, c) in self.work.relative[a - start..].iter().zip(column.iter()) {
+                        target[p] += c;
+                    }
+                }
+            }
+            self.work.next_row[k] = end;
+            if end < k_height {
+                let t = self.supernode_of[k_rows[end]];
+                self.work.link[k] = self.work.head[t];
+                self.work.head[t] = k;
+            }
+            k = next;
+        }
+    }
+
+    /// The dense `LDLᵀ` of supernode `s`'s panel, its updates in: column by column
+    /// (left-looking), each column first losing `Σ_k L[·, k] d_k L[q, k]` of the columns
+    /// before it, then its pivot regularised by its sign and the rows below scaled.
+    fn factor_panel(&mut self, s: usize) -> Result<(), FactorisationFailed> {
+        let f = self.first[s];
+        let (width, height) = (self.width(s), self.height(s));
+        let panel = &mut self.panels[self.panel_start[s]..self.panel_start[s] + width * height];
+        for q in 0..width {
+            let (done, rest) = panel.split_at_mut(q * height);
+            let column = &mut rest[q..height];
+            let coefficients = &mut self.work.coefficients;
+            coefficients.clear();
+            coefficients.extend((0..q).map(|k| done[k * height + q] * self.d[f + k]));
+            subtract_columns(column, done, height, q, coefficients);
+            let sign = self.signs[f + q];
+            let mut pivot = column[0];
+            if pivot * sign < self.regularisation.eps {
+                pivot = self.regularisation.delta * sign;
+                self.regularised += 1;
+            }
+            if pivot == 0.0 {
+                return Err(FactorisationFailed);
+            }
+            if pivot > 0.0 {
+                self.positive += 1;
+            }
+            let inverse = 1.0 / pivot;
+            self.d[f + q] = pivot;
+            self.d_inv[f + q] = inverse;
+            column[1..].iter_mut().for_each(|u| *u *= inverse);
+        }
+        Ok(())
+    }
+
+    /// Solves the factored system for `b` in place.
+    pub fn solve(&mut self, b: &mut [f64]) {
+        assert!(self.factored, "solve before a successful factorisation");
+        assert_eq!(b.len(), self.n, "right-hand side of the wrong size");
+        let x = &mut self.work.x;
+        x.clear();
+        x.extend(self.perm.iter().map(|&old| b[old]));
+        // L y = b. Every row index is below `n` (checked by the analysis), so the scattered
+        // accesses to `x` need no bounds checks.
+        let (colptr, rows, values) = (&self.l_colptr, &self.l_rows, &self.l_values);
+        let n = self.n;
+        // SAFETY: colptr has n + 1 entries, ascending up to rows.len() = values.len(), and every
+        // row index is below n = x.len() (the analysis built them so).
+        unsafe {
+            for j in 0..n {
+                let v = *x.get_unchecked(j);
+                let (f, l) = (*colptr.get_unchecked(j), *colptr.get_unchecked(j + 1));
+                for k in f..l {
+                    *x.get_unchecked_mut(*rows.get_unchecked(k)) -= values.get_unchecked(k) * v;
+                }
+            }
+            for j in (0..n).rev() {
+                let (f, l) = (*colptr.get_unchecked(j), *colptr.get_unchecked(j + 1));
+                let mut sum = 0.0;
+                for k in f..l {
+                    sum += values.get_unchecked(k) * x.get_unchecked(*rows.get_unchecked(k));
+                }
+                let xj = x.get_unchecked_mut(j);
+                *xj = *xj * self.d_inv.get_unchecked(j) - sum;
+            }
+        }
+        for (&old, v) in self.perm.iter().zip(x.iter()) {
+            b[old] = *v;
+        }
+    }
+}
+
+/// `target[i] −= Σ_k c_k · panel[k · stride + offset + i]` over the columns `k` of
+/// `coefficients`: four columns at a time, so that each entry of the target is loaded and
+/// stored once per four multiply–adds.
+fn subtract_columns(
+    target: &mut [f64],
+    panel: &[f64],
+    stride: usize,
+    offset: usize,
+    coefficients: &[f64],
+) {
+    let len = target.len();
+    let column = |k: usize| &panel[k * stride + offset..k * stride + offset + len];
+    let mut quads = coefficients.chunks_exact(4);
+    let mut k = 0;
+    for c in quads.by_ref() {
+        let (p0, p1, p2, p3) = (column(k), column(k + 1), column(k + 2), column(k + 3));
+        for ((((t, a), b), e), g) in target.iter_mut().zip(p0).zip(p1).zip(p2).zip(p3) {
+            *t -= a * c[0] + b * c[1] + e * c[2] + g * c[3];
+        }
+        k += 4;
+    }
+    for &c in quads.remainder() {
+        target
+            .iter_mut()
+            .zip(column(k))
+            .for_each(|(t, p)| *t -= p * c);
+        k += 1;
+    }
+}
+
+/// The fundamental supernodes' first columns, and `n` at the end: column `j + 1` joins `j`'s
+/// supernode when `pattern(j) = {j+1} ∪ pattern(j+1)` (its parent, with one row fewer).
+/// Merging further at the cost of explicit zeros (CHOLMOD's relaxed rule) was measured and
+/// left out: on the Barcelona-size systems it made the factorisation no faster at Np = 24 and
+/// 45 % slower at Np = 168.
+fn fundamental_supernodes(parent: &[usize], column_rows: &[Vec<usize>]) -> Vec<usize> {
+    let n = parent.len();
+    let mut first = vec![0];
+    for j in 1..n {
+        let joins = parent[j - 1] == j && column_rows[j - 1].len() == column_rows[j].len() + 1;
+        if !joins {
+            first.push(j);
+        }
+    }
+    if n > 0 {
+        first.push(n);
+    }
+    first
+}
+
+/// A CSC pattern built from `(column, row)` pairs, each column's rows ascending.
+struct Pattern {
+    start: Vec<usize>,
+    rows: Vec<usize>,
+}
+
+impl Pattern {
+    fn of(n: usize, entries: impl Iterator<Item = (usize, usize)> + Clone) -> Self {
+        let mut start = vec![0; n + 1];
+        for (c, _) in entries.clone() {
+            start[c + 1] += 1;
+        }
+        for c in 0..n {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut rows = vec![0; start[n]];
+        for (c, r) in entries {
+            rows[fill[c]] = r;
+            fill[c] += 1;
+        }
+        for c in 0..n {
+            rows[start[c]..start[c + 1]].sort_unstable();
+        }
+        Pattern { start, rows }
+    }
+
+    fn column(&self, c: usize) -> &[usize] {
+        &self.rows[self.start[c]..self.start[c + 1]]
+    }
+}
+
+/// The elimination tree from the upper triangle's columns (Liu's algorithm, with path
+/// compression): `parent[j]`, or [`NONE`] at a root.
+fn elimination_tree(upper: &Pattern) -> Vec<usize> {
+    let n = upper.start.len() - 1;
+    let mut parent = vec![NONE; n];
+    let mut ancestor = vec![NONE; n];
+    for j in 0..n {
+        for &i in upper.column(j) {
+            let mut r = i;
+            while r < j {
+                let next = ancestor[r];
+                ancestor[r] = j;
+                if next == NONE {
+                    parent[r] = j;
+                    break;
+                }
+                r = next;
+            }
+        }
+    }
+    parent
+}
+
+/// Each column's rows of `L` below the diagonal, ascending: the matrix's own rows below the
+/// diagonal and its children's rows past it.
+fn column_patterns(lower: &Pattern, parent: &[usize]) -> Vec<Vec<usize>> {
+    let n = parent.len();
+    let mut children: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for (j, &p) in parent.iter().enumerate() {
+        if p != NONE {
+            children[p].push(j);
+        }
+    }
+    let mut marker = vec![NONE; n];
+    let mut patterns: Vec<Vec<usize>> = Vec::with_capacity(n);
+    for j in 0..n {
+        marker[j] = j;
+        let mut rows = Vec::new();
+        for &r in lower.column(j) {
+            if marker[r] != j {
+                marker[r] = j;
+                rows.push(r);
+            }
+        }
+        for &c in &children[j] {
+            for &r in &patterns[c] {
+                if marker[r] != j {
+                    marker[r] = j;
+                    rows.push(r);
+                }
+            }
+        }
+        rows.sort_unstable();
+        patterns.push(rows);
+    }
+    patterns
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small deterministic generator (the tests need no cryptographic quality).
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
+        }
+    }
+
+    /// A random quasidefinite matrix `[H Aᵀ; A −D]` (H positive definite, D > 0) as a dense
+    /// array and as the upper triangle's CSC pattern and values, with the pivot signs.
+    fn quasidefinite(n: usize, m: usize, density: f64, seed: u64) -> QuasiDefinite {
+        let mut rng = Lcg(seed);
+        let size = n + m;
+        let mut dense = vec![vec![0.0; size]; size];
+        for i in 0..n {
+            for j in 0..i {
+                if rng.next() < density {
+                    let v = rng.next() - 0.5;
+                    dense[i][j] = v;
+                    dense[j][i] = v;
+                }
+            }
+        }
+        for i in 0..n {
+            let off: f64 = (0..n).filter(|&j| j != i).map(|j| dense[i][j].abs()).sum();
+            dense[i][i] = off + 0.1 + rng.next();
+        }
+        for r in 0..m {
+            for j in 0..n {
+                if rng.next() < density {
+                    let v = rng.next() - 0.5;
+                    dense[n + r][j] = v;
+                    dense[j][n + r] = v;
+                }
+            }
+            dense[n + r][n + r] = -(1e-3 + rng.next());
+        }
+        let (mut colptr, mut rowval, mut values) = (vec![0], Vec::new(), Vec::new());
+        for c in 0..size {
+            for (r, row) in dense.iter().enumerate().take(c + 1) {
+                if row[c] != 0.0 {
+                    rowval.push(r);
+                    values.push(row[c]);
+                }
+            }
+            colptr.push(rowval.len());
+        }
+        let mut signs = vec![1_i8; n];
+        signs.extend(std::iter::repeat_n(-1_i8, m));
+        QuasiDefinite {
+            dense,
+            colptr,
+            rowval,
+            values,
+            signs,
+        }
+    }
+
+    struct QuasiDefinite {
+        dense: Vec<Vec<f64>>,
+        colptr: Vec<usize>,
+        rowval: Vec<usize>,
+        values: Vec<f64>,
+        signs: Vec<i8>,
+    }
+
+    const PLAIN: PivotRegularisation = PivotRegularisation {
+        eps: 0.0,
+        delta: 0.0,
+    };
+
+    fn residual(dense: &[Vec<f64>], x: &[f64], b: &[f64]) -> f64 {
+        dense
+            .iter()
+            .zip(b)
+            .map(|(row, bi)| (row.iter().zip(x).map(|(a, x)| a * x).sum::<f64>() - bi).abs())
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn solves_random_quasidefinite_systems() {
+        for (seed, (n, m, density)) in [
+            (10, 5, 0.3),
+            (40, 25, 0.08),
+            (60, 60, 0.03),
+            (3, 0, 1.0),
+            (1, 1, 1.0),
+            (80, 10, 0.5),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let q = quasidefinite(n, m, density, seed as u64 + 1);
+            let mut ldl = SupernodalLdl::new(&q.colptr, &q.rowval, &q.signs, PLAIN).unwrap();
+            for round in 0..2 {
+                // A second factorisation with scaled values reuses the analysis.
+                let scale = 1.0 + round as f64;
+                let values: Vec<f64> = q.values.iter().map(|v| v * scale).collect();
+                let dense: Vec<Vec<f64>> = q
+                    .dense
+                    .iter()
+                    .map(|row| row.iter().map(|v| v * scale).collect())
+                    .collect();
+                ldl.factor(&values).unwrap();
+                assert_eq!(ldl.regularised(), 0);
+                assert_eq!(ldl.positive_pivots(), n, "the inertia of [H Aᵀ; A −D]");
+                let mut rng = Lcg(99 + seed as u64);
+                let b: Vec<f64> = (0..n + m).map(|_| rng.next() - 0.5).collect();
+                let mut x = b.clone();
+                ldl.solve(&mut x);
+                let r = residual(&dense, &x, &b);
+                assert!(r < 1e-10, "seed {seed}: residual {r:e}");
+            }
+        }
+    }
+
+    /// A stage-wise KKT system like the OCP's: `stages` blocks of `nx` states and `nu` inputs,
+    /// each state row coupled to the previous stage's states and this stage's inputs, with a
+    /// diagonal Hessian, bound rows and the dynamics as equality rows (diagonal `−δ`).
+    fn stagewise(stages: usize, nx: usize, nu: usize, seed: u64) -> QuasiDefinite {
+        let mut rng = Lcg(seed);
+        let n = stages * (nx + nu);
+        let m = stages * nx + n / 3;
+        let size = n + m;
+        let mut dense = vec![vec![0.0; size]; size];
+        for (i, row) in dense.iter_mut().enumerate().take(n) {
+            row[i] = 0.5 + rng.next();
+        }
+        let var = |stage: usize, k: usize| stage * (nx + nu) + k;
+        for stage in 0..stages {
+            for t in 0..nx {
+                let r = n + stage * nx + t;
+                let mut entries = vec![(var(stage, t), 1.0)];
+                if stage > 0 {
+                    entries.push((var(stage - 1, t), -1.0));
+                    entries.push((var(stage - 1, (t + 1) % nx), 0.1 * rng.next()));
+                }
+                for u in 0..nu {
+                    if rng.next() < 0.4 {
+                        entries.push((var(stage, nx + u), rng.next() - 0.5));
+                    }
+                }
+                for (c, v) in entries {
+                    dense[r][c] = v;
+                    dense[c][r] = v;
+                }
+                dense[r][r] = -1e-8;
+            }
+        }
+        for b in 0..n / 3 {
+            let (r, c) = (n + stages * nx + b, (b * 7) % n);
+            dense[r][c] = 1.0;
+            dense[c][r] = 1.0;
+            dense[r][r] = -(0.01 + rng.next());
+        }
+        let (mut colptr, mut rowval, mut values) = (vec![0], Vec::new(), Vec::new());
+        for c in 0..size {
+            for (r, row) in dense.iter().enumerate().take(c + 1) {
+                if row[c] != 0.0 {
+                    rowval.push(r);
+                    values.push(row[c]);
+                }
+            }
+            colptr.push(rowval.len());
+        }
+        let mut signs = vec![1_i8; n];
+        signs.extend(std::iter::repeat_n(-1_i8, m));
+        QuasiDefinite {
+            dense,
+            colptr,
+            rowval,
+            values,
+            signs,
+        }
+    }
+
+    #[test]
+    fn agrees_with_qdldl_on_stagewise_systems() {
+        use clarabel::algebra::CscMatrix;
+        use clarabel::qdldl::{QDLDLFactorisation, QDLDLSettingsBuilder};
+        for (seed, (stages, nx, nu)) in [(12, 4, 6), (30, 3, 5), (8, 10, 14)]
+            .into_iter()
+            .enumerate()
+        {
+            let q = stagewise(stages, nx, nu, seed as u64 + 11);
+            let size = q.signs.len();
+            let regularisation = PivotRegularisation {
+                eps: 1e-14,
+                delta: 1e-9,
+            };
+            let mut ldl =
+                SupernodalLdl::new(&q.colptr, &q.rowval, &q.signs, regularisation).unwrap();
+            ldl.factor(&q.values).unwrap();
+            let matrix = CscMatrix::new(
+                size,
+                size,
+                q.colptr.clone(),
+                q.rowval.clone(),
+                q.values.clone(),
+            );
+            let settings = QDLDLSettingsBuilder::default()
+                .Dsigns(q.signs.clone())
+                .regularize_eps(1e-14)
+                .regularize_delta(1e-9)
+                .build()
+                .unwrap();
+            let mut reference = QDLDLFactorisation::new(&matrix, Some(settings)).unwrap();
+            assert_eq!(ldl.positive_pivots(), reference.positive_inertia());
+            assert_eq!(ldl.regularised(), reference.regularize_count());
+            assert_eq!(
+                ldl.factor_nonzeros(),
+                reference.nnzL(),
+                "the same ordering and fill"
+            );
+            assert!(
+                ldl.n_supernodes() < size,
+                "seed {seed}: some columns share a supernode"
+            );
+            let mut rng = Lcg(5 + seed as u64);
+            let b: Vec<f64> = (0..size).map(|_| rng.next() - 0.5).collect();
+            let (mut x, mut y) = (b.clone(), b.clone());
+            ldl.solve(&mut x);
+            reference.solve(&mut y);
+            let scale = y.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            let gap = x
+                .iter()
+                .zip(&y)
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            // The equality rows' −1e-8 make the system ill-conditioned (about 1e8): the two
+            // factorisations round differently.
+            assert!(
+                gap <= 1e-7 * scale,
+                "seed {seed}: {gap:e} against {scale:e}"
+            );
+            assert!(residual(&q.dense, &x, &b) < 1e-8 * scale);
+        }
+    }
+
+    #[test]
+    fn finds_supernodes_in_a_dense_matrix() {
+        let q = quasidefinite(12, 0, 1.0, 7);
+        let ldl = SupernodalLdl::new(&q.colptr, &q.rowval, &q.signs, PLAIN).unwrap();
+        assert_eq!(ldl.n_supernodes(), 1);
+        assert_eq!(ldl.factor_nonzeros(), 12 * 11 / 2);
+    }
+
+    #[test]
+    fn regularises_a_pivot_of_the_wrong_sign_and_counts_it() {
+        // [1 2; 2 1] has a negative second pivot (1 − 4 = −3): with both signs positive it is
+        // replaced by +delta.
+        let (colptr, rowval, values) = (vec![0, 1, 3], vec![0, 0, 1], vec![1.0, 2.0, 1.0]);
+        let regularisation = PivotRegularisation {
+            eps: 1e-12,
+            delta: 1e-7,
+        };
+        let mut ldl = SupernodalLdl::new(&colptr, &rowval, &[1, 1], regularisation).unwrap();
+        ldl.factor(&values).unwrap();
+        assert_eq!(ldl.regularised(), 1);
+        assert_eq!(ldl.positive_pivots(), 2);
+        // With the true signs nothing is replaced, and the solve is exact.
+        let mut ldl = SupernodalLdl::new(&colptr, &rowval, &[1, -1], regularisation).unwrap();
+        ldl.factor(&values).unwrap();
+        assert_eq!(ldl.regularised(), 0);
+        let mut x = vec![3.0, 3.0];
+        ldl.solve(&mut x);
+        assert!((x[0] - 1.0).abs() < 1e-15 && (x[1] - 1.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn refuses_a_zero_pivot_and_a_pattern_below_the_diagonal() {
+        let mut ldl = SupernodalLdl::new(&[0, 1], &[0], &[1], PLAIN).unwrap();
+        assert_eq!(ldl.factor(&[0.0]), Err(FactorisationFailed));
+        assert!(SupernodalLdl::new(&[0, 2, 3], &[0, 1, 1], &[1, 1], PLAIN).is_err());
+        assert!(
+            ldl.factor(&[1.0, 2.0]).is_err(),
+            "values of the wrong length"
+        );
+    }
+}
