@@ -17,12 +17,11 @@
 //! handling of pivots: each pivot is given a sign, and one whose signed value falls below
 //! `eps` is replaced by `delta` of that sign and counted ([`SupernodalLdl::regularised`]).
 //! The symbolic analysis is done once per pattern; each [`SupernodalLdl::factor`] is numeric.
-//! The solves walk a copy of `L` compressed by column, as QDLDL's do.
 //!
 //! On the Barcelona-size Newton systems (one refactorisation timed beside QDLDL's on the same
-//! matrix): `none` at Np = 24 2.07–2.10 ms against 2.52–2.54, at Np = 168 102–105 ms against
-//! 356–381; the reduced system of idib 0.094 ms against 0.169–0.199. The solves take as long as
-//! QDLDL's (0.204–0.209 ms against 0.220–0.228 at Np = 24).
+//! matrix): `none` at Np = 24 1.93–1.99 ms against 2.52–2.57, at Np = 168 about 100 ms against
+//! 356–381; the reduced system of idib 0.086–0.088 ms against 0.166–0.199. The solves walk the
+//! panels and take as long as QDLDL's (0.221–0.231 ms against 0.220–0.228 at Np = 24).
 
 use super::sparse_kkt::FactorisationFailed;
 
@@ -57,13 +56,8 @@ pub struct SupernodalLdl {
     panels: Vec<f64>,
     /// The supernode of each column.
     supernode_of: Vec<usize>,
-    /// The same entries as a compact CSC matrix, copied after each factorisation: the solves
-    /// walk it.
-    l_colptr: Vec<usize>,
-    l_rows: Vec<usize>,
-    l_values: Vec<f64>,
-    /// The slot in `panels` of each entry of `l_values`.
-    l_source: Vec<usize>,
+    /// Each column's entries below the diagonal, for the solves.
+    below: Vec<Below>,
     /// The slot in `panels` of each entry of the input pattern.
     input_slot: Vec<usize>,
     d: Vec<f64>,
@@ -127,8 +121,9 @@ impl SupernodalLdl {
         let lower = Pattern::of(n, entries.iter().copied());
         let upper = Pattern::of(n, entries.iter().map(|&(col, row)| (row, col)));
         let parent = elimination_tree(&upper);
-        let column_rows = column_patterns(&lower, &parent);
-        let first = fundamental_supernodes(&parent, &column_rows);
+        drop(upper);
+        let (first, column_rows) = supernodes(&lower, &parent);
+        drop(lower);
         let n_supernodes = first.len() - 1;
         let mut supernode_of = vec![0; n];
         let (mut rows_start, mut rows) = (vec![0], Vec::new());
@@ -142,6 +137,8 @@ impl SupernodalLdl {
             let height = rows.len() - rows_start[s];
             panel_start.push(panel_start[s] + height * (l - f));
         }
+        drop(column_rows);
+        rows.shrink_to_fit();
         let input_slot = entries
             .iter()
             .map(|&(col, row)| {
@@ -152,18 +149,15 @@ impl SupernodalLdl {
             })
             .collect();
         let panels = vec![0.0; panel_start[n_supernodes]];
-        // The solves' copy of L's entries below the diagonal, compressed by column as QDLDL
-        // keeps them, and where each entry sits in the panels.
-        let mut l_colptr = vec![0];
-        let (mut l_rows, mut l_source) = (Vec::new(), Vec::new());
+        let mut below = Vec::with_capacity(n);
         for s in 0..n_supernodes {
-            let own = &rows[rows_start[s]..rows_start[s + 1]];
-            let height = own.len();
+            let height = rows_start[s + 1] - rows_start[s];
             for q in 0..first[s + 1] - first[s] {
-                let column = panel_start[s] + q * height;
-                l_rows.extend_from_slice(&own[q + 1..]);
-                l_source.extend(column + q + 1..column + height);
-                l_colptr.push(l_rows.len());
+                below.push(Below {
+                    rows: rows_start[s] + q + 1,
+                    values: panel_start[s] + q * height + q + 1,
+                    len: height - q - 1,
+                });
             }
         }
         let work = Workspace {
@@ -184,10 +178,7 @@ impl SupernodalLdl {
             panel_start,
             panels,
             supernode_of,
-            l_colptr,
-            l_values: vec![0.0; l_rows.len()],
-            l_rows,
-            l_source,
+            below,
             input_slot,
             d: vec![0.0; n],
             d_inv: vec![0.0; n],
@@ -261,9 +252,6 @@ impl SupernodalLdl {
                 self.work.link[s] = self.work.head[target];
                 self.work.head[target] = s;
             }
-        }
-        for (v, &slot) in self.l_values.iter_mut().zip(&self.l_source) {
-            *v = self.panels[slot];
         }
         self.factored = true;
         Ok(())
@@ -376,34 +364,46 @@ impl SupernodalLdl {
         let x = &mut self.work.x;
         x.clear();
         x.extend(self.perm.iter().map(|&old| b[old]));
-        // L y = b. Every row index is below `n` (checked by the analysis), so the scattered
-        // accesses to `x` need no bounds checks.
-        let (colptr, rows, values) = (&self.l_colptr, &self.l_rows, &self.l_values);
-        let n = self.n;
-        // SAFETY: colptr has n + 1 entries, ascending up to rows.len() = values.len(), and every
-        // row index is below n = x.len() (the analysis built them so).
+        // SAFETY: every index read below is in bounds by construction of the analysis: column
+        // j's entries below the diagonal are `rows[c.rows..c.rows + c.len]` (all below
+        // n = x.len()) and `panels[c.values..c.values + c.len]`, c = below[j]. The scattered
+        // accesses to `x` are where bounds checks would cost most.
+        let (below, rows, panels, d_inv) = (&self.below, &self.rows, &self.panels, &self.d_inv);
         unsafe {
-            for j in 0..n {
+            // L y = b.
+            for (j, c) in below.iter().enumerate() {
                 let v = *x.get_unchecked(j);
-                let (f, l) = (*colptr.get_unchecked(j), *colptr.get_unchecked(j + 1));
-                for k in f..l {
-                    *x.get_unchecked_mut(*rows.get_unchecked(k)) -= values.get_unchecked(k) * v;
+                for i in 0..c.len {
+                    let r = *rows.get_unchecked(c.rows + i);
+                    debug_assert!(r < x.len());
+                    *x.get_unchecked_mut(r) -= panels.get_unchecked(c.values + i) * v;
                 }
             }
-            for j in (0..n).rev() {
-                let (f, l) = (*colptr.get_unchecked(j), *colptr.get_unchecked(j + 1));
+            // D z = y and Lᵀ x = z, in one pass.
+            for (j, c) in below.iter().enumerate().rev() {
                 let mut sum = 0.0;
-                for k in f..l {
-                    sum += values.get_unchecked(k) * x.get_unchecked(*rows.get_unchecked(k));
+                for i in 0..c.len {
+                    let r = *rows.get_unchecked(c.rows + i);
+                    debug_assert!(r < x.len());
+                    sum += panels.get_unchecked(c.values + i) * x.get_unchecked(r);
                 }
                 let xj = x.get_unchecked_mut(j);
-                *xj = *xj * self.d_inv.get_unchecked(j) - sum;
+                *xj = *xj * d_inv.get_unchecked(j) - sum;
             }
         }
         for (&old, v) in self.perm.iter().zip(x.iter()) {
             b[old] = *v;
         }
     }
+}
+
+/// Where a column's entries below the diagonal are: its rows from `rows[rows]`, its values
+/// from `panels[values]`, `len` of each.
+#[derive(Clone, Copy, Debug)]
+struct Below {
+    rows: usize,
+    values: usize,
+    len: usize,
 }
 
 /// `target[i] −= Σ_k c_k · panel[k · stride + offset + i]` over the columns `k` of
@@ -434,26 +434,6 @@ fn subtract_columns(
             .for_each(|(t, p)| *t -= p * c);
         k += 1;
     }
-}
-
-/// The fundamental supernodes' first columns, and `n` at the end: column `j + 1` joins `j`'s
-/// supernode when `pattern(j) = {j+1} ∪ pattern(j+1)` (its parent, with one row fewer).
-/// Merging further at the cost of explicit zeros (CHOLMOD's relaxed rule) was measured and
-/// left out: on the Barcelona-size systems it made the factorisation no faster at Np = 24 and
-/// 45 % slower at Np = 168.
-fn fundamental_supernodes(parent: &[usize], column_rows: &[Vec<usize>]) -> Vec<usize> {
-    let n = parent.len();
-    let mut first = vec![0];
-    for j in 1..n {
-        let joins = parent[j - 1] == j && column_rows[j - 1].len() == column_rows[j].len() + 1;
-        if !joins {
-            first.push(j);
-        }
-    }
-    if n > 0 {
-        first.push(n);
-    }
-    first
 }
 
 /// A CSC pattern built from `(column, row)` pairs, each column's rows ascending.
@@ -511,39 +491,59 @@ fn elimination_tree(upper: &Pattern) -> Vec<usize> {
     parent
 }
 
-/// Each column's rows of `L` below the diagonal, ascending: the matrix's own rows below the
-/// diagonal and its children's rows past it.
-fn column_patterns(lower: &Pattern, parent: &[usize]) -> Vec<Vec<usize>> {
+/// The fundamental supernodes' first columns (and `n` at the end), and the rows of `L` below
+/// the diagonal of each supernode's last column, ascending.
+///
+/// Column `j`'s rows are the matrix's own rows below the diagonal and its children's rows past
+/// it; column `j + 1` joins `j`'s supernode when `pattern(j) = {j+1} ∪ pattern(j+1)` (its
+/// parent, with one row fewer). A column's rows are dropped once its parent has them and it is
+/// not its supernode's last: at Np = 168 they would be 14 MB. Merging further at the cost of
+/// explicit zeros (CHOLMOD's relaxed rule) was measured and left out: on the Barcelona-size
+/// systems it made the factorisation no faster at Np = 24 and 45 % slower at Np = 168.
+fn supernodes(lower: &Pattern, parent: &[usize]) -> (Vec<usize>, Vec<Vec<usize>>) {
     let n = parent.len();
-    let mut children: Vec<Vec<usize>> = vec![Vec::new(); n];
-    for (j, &p) in parent.iter().enumerate() {
-        if p != NONE {
-            children[p].push(j);
+    // Each column's children as a linked list: the first, and each child's next sibling.
+    let (mut first_child, mut next_sibling) = (vec![NONE; n], vec![NONE; n]);
+    for j in (0..n).rev() {
+        if parent[j] != NONE {
+            next_sibling[j] = first_child[parent[j]];
+            first_child[parent[j]] = j;
         }
     }
     let mut marker = vec![NONE; n];
     let mut patterns: Vec<Vec<usize>> = Vec::with_capacity(n);
+    let mut first = Vec::new();
+    let mut rows = Vec::new();
     for j in 0..n {
         marker[j] = j;
-        let mut rows = Vec::new();
+        rows.clear();
         for &r in lower.column(j) {
             if marker[r] != j {
                 marker[r] = j;
                 rows.push(r);
             }
         }
-        for &c in &children[j] {
+        let mut c = first_child[j];
+        while c != NONE {
             for &r in &patterns[c] {
                 if marker[r] != j {
                     marker[r] = j;
                     rows.push(r);
                 }
             }
+            c = next_sibling[c];
         }
         rows.sort_unstable();
-        patterns.push(rows);
+        let joins = j > 0 && parent[j - 1] == j && patterns[j - 1].len() == rows.len() + 1;
+        if joins {
+            patterns[j - 1] = Vec::new();
+        } else {
+            first.push(j);
+        }
+        patterns.push(rows.clone());
     }
-    patterns
+    first.push(n);
+    (first, patterns)
 }
 
 #[cfg(test)]
