@@ -9,7 +9,7 @@
 //! [ A_W  0   ] [ y_W ] = [ b_W ]      (equality rows always in W; y = 0 off W),
 //! ```
 //!
-//! with one sparse LDLᵀ factorisation (Clarabel's QDLDL). The KKT matrix holds every row of the
+//! with one sparse LDLᵀ factorisation ([`super::ldl`]). The KKT matrix holds every row of the
 //! structure, so its ordering and symbolic analysis are done once: a row outside `W` keeps its
 //! place with zero coefficients and `−1` on the diagonal, which makes its multiplier zero. The
 //! guess is then corrected by the primal–dual active-set rule (rows the solution violates join

@@ -27,8 +27,8 @@
 //!    (B̂_bb + Σ_t F_tF_tᵀ ⊗ M_t) db + Eᵀμ = r̂_b + Σ_t F_t ⊗ Σ_j C_j (r̃_{j,t} − h̃_{j,t} RD_{j,t})
 //!    E db = r_E                         M_t = Σ_j h̃_{j,t} C_jᵀ C_j   (nb × nb)
 //!    ```
-//! 4. **The reduced system** above is factored by [`SparseKkt`] (QDLDL, one symbolic analysis
-//!    per structure): `nb · nu` columns and the balance rows. Its blocks couple two actuators
+//! 4. **The reduced system** above is factored by [`SparseKkt`] (the supernodal `LDLᵀ`, one
+//!    symbolic analysis per structure): `nb · nu` columns and the balance rows. Its blocks couple two actuators
 //!    only where they feed the same tank.
 //!
 //! The solution is then carried back through the four steps. It is the full system's solution,
