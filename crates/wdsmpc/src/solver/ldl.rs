@@ -99,8 +99,12 @@ impl SupernodalLdl {
         regularisation: PivotRegularisation,
     ) -> Result<Self, FactorisationFailed> {
         let n = colptr.len().checked_sub(1).ok_or(FactorisationFailed)?;
+        let pointers = colptr[0] == 0 && colptr[n] == rowval.len() && colptr.is_sorted();
+        if signs.len() != n || !pointers {
+            return Err(FactorisationFailed);
+        }
         let upper = (0..n).all(|c| rowval[colptr[c]..colptr[c + 1]].iter().all(|&r| r <= c));
-        if signs.len() != n || !upper || colptr[n] != rowval.len() {
+        if !upper {
             return Err(FactorisationFailed);
         }
         let (perm, iperm) = if n == 0 {
@@ -827,6 +831,8 @@ mod tests {
         let mut ldl = SupernodalLdl::new(&[0, 1], &[0], &[1], PLAIN).unwrap();
         assert_eq!(ldl.factor(&[0.0]), Err(FactorisationFailed));
         assert!(SupernodalLdl::new(&[0, 2, 3], &[0, 1, 1], &[1, 1], PLAIN).is_err());
+        assert!(SupernodalLdl::new(&[0, 2, 1], &[0, 0], &[1, 1], PLAIN).is_err(), "pointers");
+        assert!(SupernodalLdl::new(&[0, 1, 2], &[0, 1], &[1], PLAIN).is_err(), "signs");
         assert!(
             ldl.factor(&[1.0, 2.0]).is_err(),
             "values of the wrong length"
