@@ -52,3 +52,25 @@ pub mod stagewise;
 
 pub use blocking::Strategy;
 pub use config::{ConfigError, ConfigSpec, Problem};
+
+/// A small deterministic generator for the unit tests (no test depends on which sequence).
+#[cfg(test)]
+pub(crate) mod test_rng {
+    pub struct Lcg(pub u64);
+
+    impl Lcg {
+        /// The next value, in `[-1, 1)`.
+        pub fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        }
+
+        /// The next value, in `[0, 1)`.
+        pub fn unit(&mut self) -> f64 {
+            0.5 * (self.next() + 1.0)
+        }
+    }
+}

@@ -544,17 +544,7 @@ mod tests {
     use super::*;
     use crate::ocp::{GroupMember, RowGroup};
 
-    /// A small pseudo-random sequence in `[-1, 1)` (no test depends on which one).
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 52) as f64 - 1.0
-        }
-    }
+    use crate::test_rng::Lcg;
 
     /// Rows for `n_z` inputs and `n_xi` slacks: the bounds `±z_i ≤ b`, one band row
     /// `a_kᵀz − ξ_k ≤ b` per slack (dense `a_k`), two dense hard rows, and the slack bounds.

@@ -554,17 +554,7 @@ fn supernodes(lower: &Pattern, parent: &[usize]) -> (Vec<usize>, Vec<Vec<usize>>
 mod tests {
     use super::*;
 
-    /// A small deterministic generator (the tests need no cryptographic quality).
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
-        }
-    }
+    use crate::test_rng::Lcg;
 
     /// A random quasidefinite matrix `[H Aᵀ; A −D]` (H positive definite, D > 0) as a dense
     /// array and as the upper triangle's CSC pattern and values, with the pivot signs.
@@ -574,46 +564,30 @@ mod tests {
         let mut dense = vec![vec![0.0; size]; size];
         for i in 0..n {
             for j in 0..i {
-                if rng.next() < density {
-                    let v = rng.next() - 0.5;
-                    dense[i][j] = v;
-                    dense[j][i] = v;
+                if rng.unit() < density {
+                    set_symmetric(&mut dense, i, j, rng.unit() - 0.5);
                 }
             }
         }
-        for i in 0..n {
-            let off: f64 = (0..n).filter(|&j| j != i).map(|j| dense[i][j].abs()).sum();
-            dense[i][i] = off + 0.1 + rng.next();
+        // Diagonally dominant, so H is positive definite.
+        for (i, row) in dense.iter_mut().enumerate().take(n) {
+            let off: f64 = row[..n].iter().map(|v| v.abs()).sum();
+            row[i] = off + 0.1 + rng.unit();
         }
-        for r in 0..m {
+        for r in n..n + m {
             for j in 0..n {
-                if rng.next() < density {
-                    let v = rng.next() - 0.5;
-                    dense[n + r][j] = v;
-                    dense[j][n + r] = v;
+                if rng.unit() < density {
+                    set_symmetric(&mut dense, r, j, rng.unit() - 0.5);
                 }
             }
-            dense[n + r][n + r] = -(1e-3 + rng.next());
+            set_symmetric(&mut dense, r, r, -(1e-3 + rng.unit()));
         }
-        let (mut colptr, mut rowval, mut values) = (vec![0], Vec::new(), Vec::new());
-        for c in 0..size {
-            for (r, row) in dense.iter().enumerate().take(c + 1) {
-                if row[c] != 0.0 {
-                    rowval.push(r);
-                    values.push(row[c]);
-                }
-            }
-            colptr.push(rowval.len());
-        }
-        let mut signs = vec![1_i8; n];
-        signs.extend(std::iter::repeat_n(-1_i8, m));
-        QuasiDefinite {
-            dense,
-            colptr,
-            rowval,
-            values,
-            signs,
-        }
+        QuasiDefinite::from_dense(dense, n, m)
+    }
+
+    fn set_symmetric(dense: &mut [Vec<f64>], i: usize, j: usize, v: f64) {
+        dense[i][j] = v;
+        dense[j][i] = v;
     }
 
     struct QuasiDefinite {
@@ -622,6 +596,32 @@ mod tests {
         rowval: Vec<usize>,
         values: Vec<f64>,
         signs: Vec<i8>,
+    }
+
+    impl QuasiDefinite {
+        /// The upper triangle of `dense` (`n` variables, then `m` rows) as a CSC pattern and
+        /// values, the variables' pivots positive and the rows' negative.
+        fn from_dense(dense: Vec<Vec<f64>>, n: usize, m: usize) -> Self {
+            let (mut colptr, mut rowval, mut values) = (vec![0], Vec::new(), Vec::new());
+            for c in 0..n + m {
+                for (r, row) in dense.iter().enumerate().take(c + 1) {
+                    if row[c] != 0.0 {
+                        rowval.push(r);
+                        values.push(row[c]);
+                    }
+                }
+                colptr.push(rowval.len());
+            }
+            let mut signs = vec![1_i8; n];
+            signs.extend(std::iter::repeat_n(-1_i8, m));
+            QuasiDefinite {
+                dense,
+                colptr,
+                rowval,
+                values,
+                signs,
+            }
+        }
     }
 
     const PLAIN: PivotRegularisation = PivotRegularisation {
@@ -665,7 +665,7 @@ mod tests {
                 assert_eq!(ldl.regularised(), 0);
                 assert_eq!(ldl.positive_pivots(), n, "the inertia of [H Aᵀ; A −D]");
                 let mut rng = Lcg(99 + seed as u64);
-                let b: Vec<f64> = (0..n + m).map(|_| rng.next() - 0.5).collect();
+                let b: Vec<f64> = (0..n + m).map(|_| rng.unit() - 0.5).collect();
                 let mut x = b.clone();
                 ldl.solve(&mut x);
                 let r = residual(&dense, &x, &b);
@@ -684,7 +684,7 @@ mod tests {
         let size = n + m;
         let mut dense = vec![vec![0.0; size]; size];
         for (i, row) in dense.iter_mut().enumerate().take(n) {
-            row[i] = 0.5 + rng.next();
+            row[i] = 0.5 + rng.unit();
         }
         let var = |stage: usize, k: usize| stage * (nx + nu) + k;
         for stage in 0..stages {
@@ -693,11 +693,11 @@ mod tests {
                 let mut entries = vec![(var(stage, t), 1.0)];
                 if stage > 0 {
                     entries.push((var(stage - 1, t), -1.0));
-                    entries.push((var(stage - 1, (t + 1) % nx), 0.1 * rng.next()));
+                    entries.push((var(stage - 1, (t + 1) % nx), 0.1 * rng.unit()));
                 }
                 for u in 0..nu {
-                    if rng.next() < 0.4 {
-                        entries.push((var(stage, nx + u), rng.next() - 0.5));
+                    if rng.unit() < 0.4 {
+                        entries.push((var(stage, nx + u), rng.unit() - 0.5));
                     }
                 }
                 for (c, v) in entries {
@@ -711,27 +711,9 @@ mod tests {
             let (r, c) = (n + stages * nx + b, (b * 7) % n);
             dense[r][c] = 1.0;
             dense[c][r] = 1.0;
-            dense[r][r] = -(0.01 + rng.next());
+            dense[r][r] = -(0.01 + rng.unit());
         }
-        let (mut colptr, mut rowval, mut values) = (vec![0], Vec::new(), Vec::new());
-        for c in 0..size {
-            for (r, row) in dense.iter().enumerate().take(c + 1) {
-                if row[c] != 0.0 {
-                    rowval.push(r);
-                    values.push(row[c]);
-                }
-            }
-            colptr.push(rowval.len());
-        }
-        let mut signs = vec![1_i8; n];
-        signs.extend(std::iter::repeat_n(-1_i8, m));
-        QuasiDefinite {
-            dense,
-            colptr,
-            rowval,
-            values,
-            signs,
-        }
+        QuasiDefinite::from_dense(dense, n, m)
     }
 
     #[test]
@@ -777,7 +759,7 @@ mod tests {
                 "seed {seed}: some columns share a supernode"
             );
             let mut rng = Lcg(5 + seed as u64);
-            let b: Vec<f64> = (0..size).map(|_| rng.next() - 0.5).collect();
+            let b: Vec<f64> = (0..size).map(|_| rng.unit() - 0.5).collect();
             let (mut x, mut y) = (b.clone(), b.clone());
             ldl.solve(&mut x);
             reference.solve(&mut y);
@@ -831,8 +813,14 @@ mod tests {
         let mut ldl = SupernodalLdl::new(&[0, 1], &[0], &[1], PLAIN).unwrap();
         assert_eq!(ldl.factor(&[0.0]), Err(FactorisationFailed));
         assert!(SupernodalLdl::new(&[0, 2, 3], &[0, 1, 1], &[1, 1], PLAIN).is_err());
-        assert!(SupernodalLdl::new(&[0, 2, 1], &[0, 0], &[1, 1], PLAIN).is_err(), "pointers");
-        assert!(SupernodalLdl::new(&[0, 1, 2], &[0, 1], &[1], PLAIN).is_err(), "signs");
+        assert!(
+            SupernodalLdl::new(&[0, 2, 1], &[0, 0], &[1, 1], PLAIN).is_err(),
+            "pointers"
+        );
+        assert!(
+            SupernodalLdl::new(&[0, 1, 2], &[0, 1], &[1], PLAIN).is_err(),
+            "signs"
+        );
         assert!(
             ldl.factor(&[1.0, 2.0]).is_err(),
             "values of the wrong length"
