@@ -284,7 +284,8 @@ impl SupernodalLdl {
             let start = self.work.next_row[k];
             let end = start + k_rows[start..].iter().take_while(|&&r| r < l).count();
             if k_width == 1 {
-                // One column: each entry scattered straight into place.
+                // One column (most supernodes of the Newton systems): each entry scattered
+                // straight into place, without the dense buffer's extra pass.
                 let l_k = k_panel;
                 let d_k = self.d[k_first];
                 for a in start..end {
