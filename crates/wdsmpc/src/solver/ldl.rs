@@ -56,7 +56,8 @@ pub struct SupernodalLdl {
     panels: Vec<f64>,
     /// The supernode of each column.
     supernode_of: Vec<usize>,
-    /// Each column's entries below the diagonal, for the solves.
+    /// Each column's entries below the diagonal, for the solves (derivable from the supernodes,
+    /// but the solves walking the supernodes instead were 25 % slower at Np = 24).
     below: Vec<Below>,
     /// The slot in `panels` of each entry of the input pattern.
     input_slot: Vec<usize>,
@@ -86,6 +87,15 @@ struct Workspace {
     coefficients: Vec<f64>,
     /// The permuted right-hand side.
     x: Vec<f64>,
+}
+
+impl Workspace {
+    /// Supernode `k`, its rows from position `row` on not yet used, waits to update `target`.
+    fn wait(&mut self, k: usize, row: usize, target: usize) {
+        self.next_row[k] = row;
+        self.link[k] = self.head[target];
+        self.head[target] = k;
+    }
 }
 
 impl SupernodalLdl {
@@ -252,9 +262,7 @@ impl SupernodalLdl {
             let (w, h) = (self.width(s), self.height(s));
             if h > w {
                 let target = self.supernode_of[self.rows[self.rows_start[s] + w]];
-                self.work.next_row[s] = w;
-                self.work.link[s] = self.work.head[target];
-                self.work.head[target] = s;
+                self.work.wait(s, w, target);
             }
         }
         self.factored = true;
@@ -318,11 +326,8 @@ impl SupernodalLdl {
                     }
                 }
             }
-            self.work.next_row[k] = end;
             if end < k_height {
-                let t = self.supernode_of[k_rows[end]];
-                self.work.link[k] = self.work.head[t];
-                self.work.head[t] = k;
+                self.work.wait(k, end, self.supernode_of[k_rows[end]]);
             }
             k = next;
         }
