@@ -41,6 +41,7 @@ use crate::ocp::{
     add_negative_curvature, largest_fraction, Convexification, ObjectiveParts, OcpData, OcpPump,
 };
 use crate::solver::interior_point::{BarrierProblem, NewtonSystem, BARRIER_REFINEMENT};
+use crate::solver::ordering::StagedOrdering;
 use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome};
 use crate::solver::settings::{KktForm, QpSettings, SqpSettings};
 use crate::solver::sparse_kkt::SparseKkt;
@@ -108,6 +109,9 @@ pub struct StagewiseStructure {
     /// Per row: whether it is a pump's flow bound, whose barrier term the interior-point
     /// Hessian carries ([`BarrierProblem::condensed_rows`]).
     pump_bound: Vec<bool>,
+    /// The stages of the variables and the ordering chosen for the sparse KKT systems of this
+    /// pattern, shared by every start's Newton system and working set.
+    kkt_ordering: StagedOrdering,
 }
 
 /// Offsets and right-hand side of one horizon.
@@ -198,9 +202,11 @@ impl StagewiseStructure {
             pump_of_input,
             bound_rows: vec![None; np * nu],
             pump_bound: Vec::new(),
+            kkt_ordering: StagedOrdering::new(Vec::new()),
         };
         s.build_constraints();
         s.build_hessian_pattern();
+        s.kkt_ordering = StagedOrdering::new(s.variable_stages());
         s
     }
 
@@ -220,6 +226,29 @@ impl StagewiseStructure {
     /// Column of the lower (`side = 0`) or upper (`side = 1`) band slack.
     pub fn slack_col(&self, side: usize, step: usize, tank: usize) -> usize {
         self.n_b() + (1 + side) * self.horizon * self.n_tanks + step * self.n_tanks + tank
+    }
+
+    /// The stage of each variable, for the ordering of the sparse KKT systems: a block's
+    /// quantity at the first step of its block, a level and a band slack at their step.
+    fn variable_stages(&self) -> Vec<usize> {
+        let mut block_start = vec![self.horizon.saturating_sub(1); self.n_blocks];
+        for (j, terms) in self.s_terms.iter().enumerate() {
+            for &(i, _) in terms {
+                block_start[i] = block_start[i].min(j);
+            }
+        }
+        let mut stages = vec![0; self.n_x];
+        for (c, stage) in stages.iter_mut().enumerate().take(self.n_b()) {
+            *stage = block_start[c / self.n_inputs];
+        }
+        for j in 0..self.horizon {
+            for t in 0..self.n_tanks {
+                stages[self.y_col(j, t)] = j;
+                stages[self.slack_col(0, j, t)] = j;
+                stages[self.slack_col(1, j, t)] = j;
+            }
+        }
+        stages
     }
 
     /// Whether actuator `a` has a free part (a nonzero row of `N`); the balance fixes the others.
@@ -430,6 +459,7 @@ impl StagewiseStructure {
                         self.n_equalities,
                         settings.tolerance,
                     )
+                    .over_stages(self.kkt_ordering.clone())
                 }),
             barrier_kkt: None,
             p_values: vec![0.0; self.p_rowval.len()],
@@ -772,12 +802,15 @@ impl BarrierProblem for StagewiseSqp<'_> {
         let kkt = self.ws.barrier_kkt.get_or_insert_with(|| {
             match settings.kkt_system.resolve(s.n_blocks, s.horizon) {
                 KktForm::Reduced => BarrierKkt::Reduced(Box::new(ReducedKkt::new(s))),
-                _ => BarrierKkt::Full(Box::new(SparseKkt::new(
-                    s.p_colptr.clone(),
-                    s.p_rowval.clone(),
-                    &s.constraints,
-                    BARRIER_REFINEMENT,
-                ))),
+                _ => BarrierKkt::Full(Box::new(
+                    SparseKkt::new(
+                        s.p_colptr.clone(),
+                        s.p_rowval.clone(),
+                        &s.constraints,
+                        BARRIER_REFINEMENT,
+                    )
+                    .over_stages(s.kkt_ordering.clone()),
+                )),
             }
         });
         match kkt {

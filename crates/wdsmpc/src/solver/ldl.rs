@@ -23,6 +23,7 @@
 //! 356–381; the reduced system of idib 0.086–0.088 ms against 0.166–0.199. The solves walk the
 //! panels and take as long as QDLDL's (0.221–0.231 ms against 0.220–0.228 at Np = 24).
 
+use super::ordering::{self, Ordering};
 use super::sparse_kkt::FactorisationFailed;
 
 /// No entry: the end of a linked list.
@@ -66,6 +67,9 @@ pub struct SupernodalLdl {
     regularised: usize,
     positive: usize,
     factored: bool,
+    /// The ordering the analysis chose, and the multiply–adds of one factorisation it counted.
+    ordering: Ordering,
+    operations: f64,
     work: Workspace,
 }
 
@@ -101,43 +105,56 @@ impl Workspace {
 impl SupernodalLdl {
     /// The symbolic analysis of the symmetric matrix whose upper triangle has the CSC pattern
     /// `(colptr, rowval)` (a diagonal entry in every column), the pivot of column `j` to
-    /// have the sign of `signs[j]`.
+    /// have the sign of `signs[j]`, in AMD's ordering.
     pub fn new(
         colptr: &[usize],
         rowval: &[usize],
         signs: &[i8],
         regularisation: PivotRegularisation,
     ) -> Result<Self, FactorisationFailed> {
-        let n = colptr.len().checked_sub(1).ok_or(FactorisationFailed)?;
-        let pointers = colptr[0] == 0 && colptr[n] == rowval.len() && colptr.is_sorted();
-        if signs.len() != n || !pointers {
+        check_pattern(colptr, rowval, signs)?;
+        let perm = ordering::amd(colptr, rowval)?;
+        Self::with_ordering(colptr, rowval, signs, regularisation, Ordering::Amd, perm)
+    }
+
+    /// [`Self::new`] in a given ordering, `perm[new] = old` (as [`cheapest_ordering`] or
+    /// [`ordering::amd`] return it, for this pattern).
+    pub fn with_ordering(
+        colptr: &[usize],
+        rowval: &[usize],
+        signs: &[i8],
+        regularisation: PivotRegularisation,
+        ordering: Ordering,
+        perm: Vec<usize>,
+    ) -> Result<Self, FactorisationFailed> {
+        check_pattern(colptr, rowval, signs)?;
+        if !is_permutation(&perm, signs.len()) {
             return Err(FactorisationFailed);
         }
-        let upper = (0..n).all(|c| rowval[colptr[c]..colptr[c + 1]].iter().all(|&r| r <= c));
-        if !upper {
-            return Err(FactorisationFailed);
-        }
-        let (perm, iperm) = if n == 0 {
-            (Vec::new(), Vec::new())
-        } else {
-            let (perm, iperm, _) = amd::order(n, colptr, rowval, &amd::Control::default())
-                .map_err(|_| FactorisationFailed)?;
-            (perm, iperm)
-        };
-        // Each input entry as (column, row) of the permuted lower triangle.
-        let mut entries = Vec::with_capacity(rowval.len());
-        for c in 0..n {
-            for &r in &rowval[colptr[c]..colptr[c + 1]] {
-                let (a, b) = (iperm[r], iperm[c]);
-                entries.push((a.min(b), a.max(b)));
-            }
-        }
-        let lower = Pattern::of(n, entries.iter().copied());
-        let upper = Pattern::of(n, entries.iter().map(|&(col, row)| (row, col)));
-        let parent = elimination_tree(&upper);
-        drop(upper);
-        let (first, column_rows) = supernodes(&lower, &parent);
-        drop(lower);
+        let symbolic = Symbolic::of(colptr, rowval, perm);
+        Ok(Self::from_symbolic(
+            symbolic,
+            signs,
+            regularisation,
+            ordering,
+        ))
+    }
+
+    /// The factor's storage for an analysed pattern.
+    fn from_symbolic(
+        symbolic: Symbolic,
+        signs: &[i8],
+        regularisation: PivotRegularisation,
+        ordering: Ordering,
+    ) -> Self {
+        let Symbolic {
+            perm,
+            entries,
+            first,
+            column_rows,
+            operations,
+        } = symbolic;
+        let n = perm.len();
         let n_supernodes = first.len() - 1;
         let mut supernode_of = vec![0; n];
         let (mut rows_start, mut rows) = (vec![0], Vec::new());
@@ -181,7 +198,7 @@ impl SupernodalLdl {
             next_row: vec![0; n_supernodes],
             ..Workspace::default()
         };
-        Ok(SupernodalLdl {
+        SupernodalLdl {
             n,
             signs: perm.iter().map(|&old| f64::from(signs[old])).collect(),
             perm,
@@ -199,8 +216,21 @@ impl SupernodalLdl {
             regularised: 0,
             positive: 0,
             factored: false,
+            ordering,
+            operations,
             work,
-        })
+        }
+    }
+
+    /// The ordering the analysis used.
+    pub fn ordering(&self) -> Ordering {
+        self.ordering
+    }
+
+    /// The multiply–adds of one factorisation, as the analysis counted them
+    /// (`Σ (rows below the diagonal)²` over the columns).
+    pub fn operations(&self) -> f64 {
+        self.operations
     }
 
     /// The number of nonzeros of `L` below the diagonal (as stored: every supernode's
@@ -443,6 +473,157 @@ fn subtract_columns(
             .zip(column(k))
             .for_each(|(t, p)| *t -= p * c);
         k += 1;
+    }
+}
+
+/// The pattern `(colptr, rowval)` as the analysis takes it: column pointers that start at 0,
+/// end at the pattern's length and never decrease, the upper triangle only, one sign per
+/// column.
+fn check_pattern(
+    colptr: &[usize],
+    rowval: &[usize],
+    signs: &[i8],
+) -> Result<(), FactorisationFailed> {
+    let n = colptr.len().checked_sub(1).ok_or(FactorisationFailed)?;
+    let pointers = colptr[0] == 0 && colptr[n] == rowval.len() && colptr.is_sorted();
+    if signs.len() != n || !pointers {
+        return Err(FactorisationFailed);
+    }
+    let upper = (0..n).all(|c| rowval[colptr[c]..colptr[c + 1]].iter().all(|&r| r <= c));
+    if upper {
+        Ok(())
+    } else {
+        Err(FactorisationFailed)
+    }
+}
+
+/// The ordering with the fewest operations for the pattern `(colptr, rowval)` of a system over
+/// a horizon, column `c` at stage `stages[c]`: AMD's, or one of the windowed orderings of
+/// [`ordering::windowed`] where it has fewer. Each candidate is counted without building its
+/// factor's pattern ([`Symbolic::operations_of`]), and only the best so far is kept.
+pub fn cheapest_ordering(
+    colptr: &[usize],
+    rowval: &[usize],
+    stages: &[usize],
+) -> Result<(Ordering, Vec<usize>), FactorisationFailed> {
+    let n = colptr.len().checked_sub(1).ok_or(FactorisationFailed)?;
+    check_pattern(colptr, rowval, &vec![1; n])?;
+    if stages.len() != n {
+        return Err(FactorisationFailed);
+    }
+    let amd = ordering::amd(colptr, rowval)?;
+    let mut best = (
+        Ordering::Amd,
+        Symbolic::operations_of(colptr, rowval, &amd),
+        amd,
+    );
+    let n_stages = stages.iter().max().map_or(0, |s| s + 1);
+    for windows in ordering::window_counts(n_stages) {
+        let perm = ordering::windowed(colptr, rowval, stages, windows)?;
+        let operations = Symbolic::operations_of(colptr, rowval, &perm);
+        if operations < best.1 {
+            best = (Ordering::Windows(windows), operations, perm);
+        }
+    }
+    Ok((best.0, best.2))
+}
+
+/// Whether `perm` holds each of `0..n` once.
+fn is_permutation(perm: &[usize], n: usize) -> bool {
+    let mut seen = vec![false; n];
+    perm.len() == n
+        && perm
+            .iter()
+            .all(|&p| p < n && !std::mem::replace(&mut seen[p], true))
+}
+
+/// The symbolic analysis of one ordering: the permuted entries, the supernodes and the rows of
+/// each one's last column, and the multiply–adds of a factorisation.
+struct Symbolic {
+    /// `perm[new] = old`.
+    perm: Vec<usize>,
+    /// Each input entry as `(column, row)` of the permuted lower triangle.
+    entries: Vec<(usize, usize)>,
+    first: Vec<usize>,
+    column_rows: Vec<Vec<usize>>,
+    operations: f64,
+}
+
+impl Symbolic {
+    /// The multiply–adds of a factorisation in the ordering `perm`, `Σ count_j²` over the
+    /// columns' counts of rows below the diagonal, counted without building `L`'s pattern: the
+    /// rows of `L`'s row `i` are the columns on the elimination tree's paths from the matrix's
+    /// own entries of that row up to `i` (the row subtrees), so one walk per row counts them in
+    /// `O(nnz(L))` time and `O(nnz(A))` memory. It equals [`Self::of`]'s count.
+    fn operations_of(colptr: &[usize], rowval: &[usize], perm: &[usize]) -> f64 {
+        let n = perm.len();
+        let mut iperm = vec![0; n];
+        for (new, &old) in perm.iter().enumerate() {
+            iperm[old] = new;
+        }
+        let upper = Pattern::of(
+            n,
+            (0..n).flat_map(|c| {
+                let iperm = &iperm;
+                rowval[colptr[c]..colptr[c + 1]].iter().map(move |&r| {
+                    let (a, b) = (iperm[r], iperm[c]);
+                    (a.max(b), a.min(b))
+                })
+            }),
+        );
+        drop(iperm);
+        let parent = elimination_tree(&upper);
+        let mut count = vec![0_usize; n];
+        let mut marker = vec![NONE; n];
+        for i in 0..n {
+            marker[i] = i;
+            for &k in upper.column(i) {
+                let mut j = k;
+                while marker[j] != i {
+                    marker[j] = i;
+                    count[j] += 1;
+                    j = parent[j];
+                }
+            }
+        }
+        count.iter().map(|&c| (c as f64).powi(2)).sum()
+    }
+
+    fn of(colptr: &[usize], rowval: &[usize], perm: Vec<usize>) -> Self {
+        let n = perm.len();
+        let mut iperm = vec![0; n];
+        for (new, &old) in perm.iter().enumerate() {
+            iperm[old] = new;
+        }
+        let mut entries = Vec::with_capacity(rowval.len());
+        for c in 0..n {
+            for &r in &rowval[colptr[c]..colptr[c + 1]] {
+                let (a, b) = (iperm[r], iperm[c]);
+                entries.push((a.min(b), a.max(b)));
+            }
+        }
+        let lower = Pattern::of(n, entries.iter().copied());
+        let upper = Pattern::of(n, entries.iter().map(|&(col, row)| (row, col)));
+        let parent = elimination_tree(&upper);
+        drop(upper);
+        let (first, column_rows) = supernodes(&lower, &parent);
+        let operations = first
+            .windows(2)
+            .map(|s| {
+                let (width, below_last) = (s[1] - s[0], column_rows[s[1] - 1].len());
+                // Column q of the supernode has width − q − 1 + below_last rows below it.
+                (0..width)
+                    .map(|q| ((width - q - 1 + below_last) as f64).powi(2))
+                    .sum::<f64>()
+            })
+            .sum();
+        Symbolic {
+            perm,
+            entries,
+            first,
+            column_rows,
+            operations,
+        }
     }
 }
 
@@ -784,6 +965,139 @@ mod tests {
         }
     }
 
+    /// `Σ count_j²` of `L`'s columns in the ordering `perm`, by eliminating a dense boolean
+    /// copy of the pattern: the count against which the analysis is checked.
+    fn dense_operations(q: &QuasiDefinite, perm: &[usize]) -> f64 {
+        let size = perm.len();
+        let mut filled: Vec<Vec<bool>> = (0..size)
+            .map(|i| {
+                (0..size)
+                    .map(|j| q.dense[perm[i]][perm[j]] != 0.0)
+                    .collect()
+            })
+            .collect();
+        let mut operations = 0.0;
+        for j in 0..size {
+            let below: Vec<usize> = (j + 1..size).filter(|&i| filled[i][j]).collect();
+            operations += (below.len() as f64).powi(2);
+            for &a in &below {
+                for &b in &below {
+                    filled[a][b] = true;
+                }
+            }
+        }
+        operations
+    }
+
+    /// The operations the analysis counts, by the supernodes and by the row subtrees, are the
+    /// dense elimination's, in AMD's ordering, in windowed ones and in a scrambled one.
+    #[test]
+    fn counts_the_operations_of_any_ordering() {
+        let systems = [
+            (quasidefinite(30, 12, 0.1, 3), false),
+            (stagewise(24, 3, 4, 5), true),
+        ];
+        for (k, (q, over_stages)) in systems.into_iter().enumerate() {
+            let size = q.signs.len();
+            let mut perms = vec![ordering::amd(&q.colptr, &q.rowval).unwrap()];
+            let mut scrambled: Vec<usize> = (0..size).collect();
+            let mut rng = Lcg(17);
+            for i in (1..size).rev() {
+                scrambled.swap(i, (rng.unit() * (i + 1) as f64) as usize % (i + 1));
+            }
+            perms.push(scrambled);
+            if over_stages {
+                let stages = stagewise_stages(24, 3, 4);
+                for windows in [2, 3] {
+                    perms.push(ordering::windowed(&q.colptr, &q.rowval, &stages, windows).unwrap());
+                }
+            }
+            for perm in perms {
+                let want = dense_operations(&q, &perm);
+                let by_supernodes = Symbolic::of(&q.colptr, &q.rowval, perm.clone()).operations;
+                let by_rows = Symbolic::operations_of(&q.colptr, &q.rowval, &perm);
+                assert_eq!(by_supernodes, want, "system {k}");
+                assert_eq!(by_rows, want, "system {k}");
+            }
+        }
+    }
+
+    /// The stage of each column of [`stagewise`]`(stages, nx, nu)`: a stage's variables, then
+    /// its dynamics rows, then the bound rows at the stage of their variable.
+    fn stagewise_stages(stages: usize, nx: usize, nu: usize) -> Vec<usize> {
+        let n = stages * (nx + nu);
+        let mut stage: Vec<usize> = (0..n).map(|c| c / (nx + nu)).collect();
+        stage.extend((0..stages * nx).map(|r| r / nx));
+        stage.extend((0..n / 3).map(|b| ((b * 7) % n) / (nx + nu)));
+        stage
+    }
+
+    /// Over a horizon the analysis keeps the cheapest of AMD's ordering and the windowed ones,
+    /// and the factorisation solves the system in every one of them.
+    #[test]
+    fn keeps_the_cheapest_ordering_and_solves_in_each() {
+        let regularisation = PivotRegularisation {
+            eps: 1e-14,
+            delta: 1e-9,
+        };
+        for (seed, (stages, nx, nu)) in [(96, 6, 3), (40, 12, 2), (20, 3, 3)]
+            .into_iter()
+            .enumerate()
+        {
+            let q = stagewise(stages, nx, nu, 23 + seed as u64);
+            let stage = stagewise_stages(stages, nx, nu);
+            let mut rng = Lcg(29);
+            let b: Vec<f64> = (0..q.signs.len()).map(|_| rng.unit() - 0.5).collect();
+            let solves = |ldl: &mut SupernodalLdl| {
+                ldl.factor(&q.values).unwrap();
+                assert_eq!(ldl.regularised(), 0);
+                let mut x = b.clone();
+                ldl.solve(&mut x);
+                let scale = x.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+                let r = residual(&q.dense, &x, &b);
+                assert!(
+                    r < 1e-8 * scale,
+                    "{stages} stages {:?}: {r:e}",
+                    ldl.ordering()
+                );
+            };
+            let mut amd =
+                SupernodalLdl::new(&q.colptr, &q.rowval, &q.signs, regularisation).unwrap();
+            assert_eq!(amd.ordering(), Ordering::Amd);
+            solves(&mut amd);
+            let mut cheapest = (Ordering::Amd, amd.operations());
+            for windows in ordering::window_counts(stages) {
+                let perm = ordering::windowed(&q.colptr, &q.rowval, &stage, windows).unwrap();
+                let used = Ordering::Windows(windows);
+                let mut ldl = SupernodalLdl::with_ordering(
+                    &q.colptr,
+                    &q.rowval,
+                    &q.signs,
+                    regularisation,
+                    used,
+                    perm,
+                )
+                .unwrap();
+                solves(&mut ldl);
+                if ldl.operations() < cheapest.1 {
+                    cheapest = (used, ldl.operations());
+                }
+            }
+            let (chosen, perm) = cheapest_ordering(&q.colptr, &q.rowval, &stage).unwrap();
+            let mut staged = SupernodalLdl::with_ordering(
+                &q.colptr,
+                &q.rowval,
+                &q.signs,
+                regularisation,
+                chosen,
+                perm,
+            )
+            .unwrap();
+            assert_eq!((staged.ordering(), staged.operations()), cheapest);
+            solves(&mut staged);
+        }
+    }
+
     #[test]
     fn finds_supernodes_in_a_dense_matrix() {
         let q = quasidefinite(12, 0, 1.0, 7);
@@ -831,5 +1145,13 @@ mod tests {
             ldl.factor(&[1.0, 2.0]).is_err(),
             "values of the wrong length"
         );
+        let (colptr, rowval) = ([0, 1, 3], [0, 0, 1]);
+        for perm in [vec![0, 0], vec![0], vec![2, 0]] {
+            let ordering = Ordering::Windows(2);
+            let got =
+                SupernodalLdl::with_ordering(&colptr, &rowval, &[1, -1], PLAIN, ordering, perm);
+            assert!(got.is_err(), "not a permutation");
+        }
+        assert!(cheapest_ordering(&colptr, &rowval, &[0]).is_err(), "stages");
     }
 }

@@ -11,6 +11,7 @@ pub mod dual_active_set;
 pub mod info;
 pub mod interior_point;
 pub mod ldl;
+pub mod ordering;
 pub mod qp;
 pub mod result;
 pub mod settings;

@@ -18,6 +18,7 @@
 //! `D = 0` on the equalities and `D = s/z` on the inequalities.
 
 use super::ldl::{PivotRegularisation, SupernodalLdl};
+use super::ordering::{Ordering, StagedOrdering};
 use super::qp::{Constraints, RowMajor};
 use super::working_set::upper_symmetric_mul;
 use crate::linalg;
@@ -83,6 +84,9 @@ pub struct SparseKkt {
     rowval: Vec<usize>,
     factor: Option<SupernodalLdl>,
     refinement: Refinement,
+    /// The stages of the variables and the shared choice of ordering, where the system is over
+    /// a horizon ([`Self::over_stages`]).
+    staged: Option<StagedOrdering>,
 }
 
 impl SparseKkt {
@@ -146,7 +150,48 @@ impl SparseKkt {
             rowval,
             factor: None,
             refinement,
+            staged: None,
         }
+    }
+
+    /// The same system over a horizon, its variables at the stages of `staged`, each row at
+    /// the latest stage of its variables: the analysis then also tries the windowed orderings
+    /// of [`super::ordering`] and keeps the cheapest, or takes the ordering another system
+    /// sharing `staged` (of the same pattern) chose.
+    pub fn over_stages(mut self, staged: StagedOrdering) -> Self {
+        assert_eq!(
+            staged.variable_stages().len(),
+            self.n,
+            "one stage per variable"
+        );
+        self.staged = Some(staged);
+        self.factor = None;
+        self
+    }
+
+    /// The stage of each column of the KKT matrix: the variables', then each row at the latest
+    /// of its variables'.
+    fn column_stages(&self, variable_stages: &[usize]) -> Vec<usize> {
+        let mut stages = variable_stages.to_vec();
+        stages.extend((0..self.a_rows.n_rows()).map(|r| {
+            let columns = self.a_rows.row(r).0;
+            columns
+                .iter()
+                .map(|&c| variable_stages[c])
+                .max()
+                .unwrap_or(0)
+        }));
+        stages
+    }
+
+    /// The ordering the analysis chose (`None` before the first factorisation).
+    pub fn ordering(&self) -> Option<Ordering> {
+        self.factor.as_ref().map(SupernodalLdl::ordering)
+    }
+
+    /// The multiply–adds of one factorisation in that ordering (0 before the first).
+    pub fn operations(&self) -> f64 {
+        self.factor.as_ref().map_or(0.0, SupernodalLdl::operations)
     }
 
     pub fn n_rows(&self) -> usize {
@@ -232,7 +277,15 @@ impl SparseKkt {
         if self.factor.is_none() {
             let mut signs = vec![1_i8; self.n];
             signs.extend(std::iter::repeat_n(-1_i8, self.a_rows.n_rows()));
-            let analysis = SupernodalLdl::new(&self.colptr, &self.rowval, &signs, PIVOTS)?;
+            let analysis = match &self.staged {
+                Some(staged) => {
+                    let stages = || self.column_stages(staged.variable_stages());
+                    let (ordering, perm) = staged.of(&self.colptr, &self.rowval, stages)?;
+                    let (colptr, rowval) = (&self.colptr, &self.rowval);
+                    SupernodalLdl::with_ordering(colptr, rowval, &signs, PIVOTS, ordering, perm)?
+                }
+                None => SupernodalLdl::new(&self.colptr, &self.rowval, &signs, PIVOTS)?,
+            };
             self.factor = Some(analysis);
         }
         self.factor

@@ -18,6 +18,7 @@
 //! otherwise the caller solves the QP with its interior-point backend and hands that solution
 //! back as the next guess ([`WorkingSetQp::remember`]).
 
+use super::ordering::StagedOrdering;
 use super::qp::{Constraints, QpOutcome, QpStatus};
 use super::sparse_kkt::{Refinement, RowTerm, SparseKkt};
 use crate::linalg;
@@ -108,6 +109,13 @@ impl WorkingSetQp {
             tolerance,
             stats: WorkingSetStats::default(),
         }
+    }
+
+    /// The same solver for a QP over a horizon: its KKT system is ordered with the stage of
+    /// each variable in view ([`SparseKkt::over_stages`]).
+    pub fn over_stages(mut self, staged: StagedOrdering) -> Self {
+        self.kkt = self.kkt.over_stages(staged);
+        self
     }
 
     pub fn stats(&self) -> WorkingSetStats {

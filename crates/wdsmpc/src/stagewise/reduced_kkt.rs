@@ -608,6 +608,7 @@ mod tests {
     use crate::blocking::{BlockingMap, Strategy};
     use crate::config::Problem;
     use crate::generate::{generate, GenerateSettings};
+    use crate::solver::ordering::Ordering;
     use crate::solver::sparse_kkt::kkt_residual;
 
     /// A deterministic stream of numbers in [0, 1) (xorshift).
@@ -623,10 +624,24 @@ mod tests {
     }
 
     fn structure(tanks: usize, strategy: Strategy) -> StagewiseStructure {
+        structure_over(tanks, strategy, None)
+    }
+
+    /// [`structure`] over `horizon` steps instead of the configuration's (without its block
+    /// lengths, so for strategies that need none).
+    fn structure_over(
+        tanks: usize,
+        strategy: Strategy,
+        horizon: Option<usize>,
+    ) -> StagewiseStructure {
         let spec = generate(&GenerateSettings::scaled(tanks, 3)).expect("generates");
         let problem = Problem::from_toml(&spec.to_toml()).expect("valid");
         let c = &problem.controller;
-        let map = BlockingMap::new(strategy, c.horizon, c.block_lengths.as_deref()).expect("map");
+        let map = match horizon {
+            Some(horizon) => BlockingMap::new(strategy, horizon, None),
+            None => BlockingMap::new(strategy, c.horizon, c.block_lengths.as_deref()),
+        }
+        .expect("map");
         StagewiseStructure::new(
             &problem.network,
             problem.scenario.sample_time_h,
@@ -640,6 +655,48 @@ mod tests {
     /// and a random right-hand side; the pump bounds left out as the interior point leaves them.
     /// Returns the full solution, the reduced one and each one's residual in the exact system.
     fn both_solutions(s: &StagewiseStructure, seed: u64, lo: f64, hi: f64) -> [(Vec<f64>, f64); 2] {
+        let (p_values, terms, rhs) = random_system(s, seed, lo, hi);
+        let exact = Refinement {
+            tolerance: 1e-15,
+            max_steps: 10,
+        };
+        let mut full = SparseKkt::new(
+            s.p_colptr.clone(),
+            s.p_rowval.clone(),
+            &s.constraints,
+            exact,
+        );
+        full.factor(&p_values, |r| terms[r]).expect("full factors");
+        let mut reduced = ReducedKkt::new(s);
+        assert!(reduced.reduced_dimension() < s.n_x / 2);
+        NewtonSystem::factor(&mut reduced, &p_values, &terms).expect("reduced factors");
+        let residual = |sol: &[f64]| newton_residual(s, &p_values, &terms, &rhs, sol);
+        let want = full.solve(&rhs).expect("full solves");
+        let got = NewtonSystem::solve(&mut reduced, &rhs).expect("reduced solves");
+        let (rw, rg) = (residual(&want), residual(&got));
+        [(want, rw), (got, rg)]
+    }
+
+    /// The largest entry of the residual of `sol` in the full Newton system of `s`.
+    fn newton_residual(
+        s: &StagewiseStructure,
+        p_values: &[f64],
+        terms: &[RowTerm],
+        rhs: &[f64],
+        sol: &[f64],
+    ) -> f64 {
+        let pattern = (&s.p_colptr[..], &s.p_rowval[..], p_values);
+        let rows = s.constraints.rows();
+        crate::linalg::norm_inf(&kkt_residual(pattern, &rows, terms, rhs, sol))
+    }
+
+    /// Random Hessian values, row terms and right-hand side for the Newton systems of `s`.
+    fn random_system(
+        s: &StagewiseStructure,
+        seed: u64,
+        lo: f64,
+        hi: f64,
+    ) -> (Vec<f64>, Vec<RowTerm>, Vec<f64>) {
         let mut random = Stream(0x9e37_79b9_7f4a_7c15 ^ seed);
         let p_values: Vec<f64> = (0..s.n_x)
             .flat_map(|c| (s.p_colptr[c]..s.p_colptr[c + 1]).map(move |k| (c, k)))
@@ -672,28 +729,7 @@ mod tests {
             })
             .collect();
         let rhs: Vec<f64> = (0..s.n_x + m).map(|_| random.next() - 0.5).collect();
-        let exact = Refinement {
-            tolerance: 1e-15,
-            max_steps: 10,
-        };
-        let mut full = SparseKkt::new(
-            s.p_colptr.clone(),
-            s.p_rowval.clone(),
-            &s.constraints,
-            exact,
-        );
-        full.factor(&p_values, |r| terms[r]).expect("full factors");
-        let mut reduced = ReducedKkt::new(s);
-        assert!(reduced.reduced_dimension() < s.n_x / 2);
-        NewtonSystem::factor(&mut reduced, &p_values, &terms).expect("reduced factors");
-        let pattern = (&s.p_colptr[..], &s.p_rowval[..], &p_values[..]);
-        let rows = s.constraints.rows();
-        let residual =
-            |sol: &[f64]| crate::linalg::norm_inf(&kkt_residual(pattern, &rows, &terms, &rhs, sol));
-        let want = full.solve(&rhs).expect("full solves");
-        let got = NewtonSystem::solve(&mut reduced, &rhs).expect("reduced solves");
-        let (rw, rg) = (residual(&want), residual(&got));
-        [(want, rw), (got, rg)]
+        (p_values, terms, rhs)
     }
 
     const CASES: [(usize, Strategy); 5] = [
@@ -773,6 +809,63 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Over a week without blocking (a generated 16-tank network) the full Newton system is
+    /// ordered in windows of stages,
+    /// with fewer operations than AMD's ordering of the whole, and its solution is AMD's to
+    /// 1e-9 of its size, both as accurate.
+    #[test]
+    fn orders_a_week_in_windows_of_stages() {
+        let s = structure_over(16, Strategy::None, Some(168));
+        let (p_values, terms, rhs) = random_system(&s, 5, -6.0, 2.0);
+        let refinement = Refinement {
+            tolerance: 1e-15,
+            max_steps: 10,
+        };
+        let new = || {
+            SparseKkt::new(
+                s.p_colptr.clone(),
+                s.p_rowval.clone(),
+                &s.constraints,
+                refinement,
+            )
+        };
+        let mut amd = new();
+        let mut windowed = new().over_stages(s.kkt_ordering.clone());
+        let mut solutions = Vec::new();
+        for kkt in [&mut amd, &mut windowed] {
+            kkt.factor(&p_values, |r| terms[r]).expect("factors");
+            let sol = kkt.solve(&rhs).expect("solves");
+            let residual = newton_residual(&s, &p_values, &terms, &rhs, &sol);
+            solutions.push((sol, residual));
+        }
+        assert_eq!(amd.ordering(), Some(Ordering::Amd));
+        assert!(
+            matches!(windowed.ordering(), Some(Ordering::Windows(_))),
+            "{:?}",
+            windowed.ordering()
+        );
+        let (amd_operations, windowed_operations) = (amd.operations(), windowed.operations());
+        assert!(
+            windowed_operations < 0.5 * amd_operations,
+            "{windowed_operations:e} against AMD's {amd_operations:e}"
+        );
+        let [(want, want_residual), (got, got_residual)] = [&solutions[0], &solutions[1]];
+        let scale = crate::linalg::norm_inf(want);
+        let worst = got
+            .iter()
+            .zip(want)
+            .map(|(g, w)| (g - w).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            worst <= 1e-9 * scale,
+            "largest difference {worst:e} (scale {scale:e})"
+        );
+        assert!(
+            *got_residual <= 1e-12 * scale.max(1.0) && *want_residual <= 1e-12 * scale.max(1.0),
+            "residuals {got_residual:e} (windows) and {want_residual:e} (AMD)"
+        );
     }
 
     /// With diagonals down to 1e-10 (rows at their bound at the end of a solve) the system is
