@@ -13,9 +13,11 @@
 //!    `L_K D_K L_Kᵀ`, formed column by column in a dense buffer and scattered once per entry;
 //! 3. the panel is factored densely: its diagonal block into `L D Lᵀ`, its rows below scaled.
 //!
-//! The ordering is QDLDL's (AMD with its default settings, on the same pattern), and so is the
-//! handling of pivots: each pivot is given a sign, and one whose signed value falls below
-//! `eps` is replaced by `delta` of that sign and counted ([`SupernodalLdl::regularised`]).
+//! The ordering is QDLDL's (AMD with its default settings, on the same pattern), or for a
+//! system over a horizon a windowed one where it saves enough ([`cheapest_ordering`],
+//! [`super::ordering`]). The handling of pivots is QDLDL's: each pivot is given a sign, and
+//! one whose signed value falls below `eps` is replaced by `delta` of that sign and counted
+//! ([`SupernodalLdl::regularised`]).
 //! The symbolic analysis is done once per pattern; each [`SupernodalLdl::factor`] is numeric.
 //!
 //! On the Barcelona-size Newton systems (one refactorisation timed beside QDLDL's on the same
@@ -67,7 +69,7 @@ pub struct SupernodalLdl {
     regularised: usize,
     positive: usize,
     factored: bool,
-    /// The ordering the analysis chose, and the multiply–adds of one factorisation it counted.
+    /// The ordering the analysis chose, and its operation count ([`Self::operations`]).
     ordering: Ordering,
     operations: f64,
     work: Workspace,
@@ -227,7 +229,9 @@ impl SupernodalLdl {
         self.ordering
     }
 
-    /// The multiply–adds of one factorisation, as the analysis counted them
+    /// The operation count of one factorisation, as the analysis counted it: the usual flop
+    /// measure `Σ count_j²` over the columns' counts of rows below the diagonal (about twice
+    /// the multiply–adds of the lower triangle's updates), for comparing orderings.
     /// (`Σ (rows below the diagonal)²` over the columns).
     pub fn operations(&self) -> f64 {
         self.operations
@@ -498,9 +502,11 @@ fn check_pattern(
 }
 
 /// The ordering with the fewest operations for the pattern `(colptr, rowval)` of a system over
-/// a horizon, column `c` at stage `stages[c]`: AMD's, or one of the windowed orderings of
-/// [`ordering::windowed`] where it has fewer. Each candidate is counted without building its
-/// factor's pattern ([`Symbolic::operations_of`]), and only the best so far is kept.
+/// a horizon, column `c` at stage `stages[c]`: AMD's, or the windowed ordering of
+/// [`ordering::windowed`] with the fewest where that saves more than
+/// [`ordering::WINDOWS_MUST_SAVE`] of AMD's (where it saves less, the ordering and so the
+/// rounding stay AMD's). Each candidate is counted without building its factor's pattern
+/// ([`Symbolic::operations_of`]), and only the best so far is kept.
 pub fn cheapest_ordering(
     colptr: &[usize],
     rowval: &[usize],
@@ -512,14 +518,15 @@ pub fn cheapest_ordering(
         return Err(FactorisationFailed);
     }
     let amd = ordering::amd(colptr, rowval)?;
-    let mut best = (
-        Ordering::Amd,
-        Symbolic::operations_of(colptr, rowval, &amd),
-        amd,
-    );
+    let to_beat =
+        (1.0 - ordering::WINDOWS_MUST_SAVE) * Symbolic::operations_of(colptr, rowval, &amd);
+    let mut best = (Ordering::Amd, to_beat, amd);
     let n_stages = stages.iter().max().map_or(0, |s| s + 1);
     for windows in ordering::window_counts(n_stages) {
-        let perm = ordering::windowed(colptr, rowval, stages, windows)?;
+        // A candidate that cannot be ordered is passed over: AMD's ordering stands.
+        let Ok(perm) = ordering::windowed(colptr, rowval, stages, windows) else {
+            continue;
+        };
         let operations = Symbolic::operations_of(colptr, rowval, &perm);
         if operations < best.1 {
             best = (Ordering::Windows(windows), operations, perm);
@@ -538,7 +545,7 @@ fn is_permutation(perm: &[usize], n: usize) -> bool {
 }
 
 /// The symbolic analysis of one ordering: the permuted entries, the supernodes and the rows of
-/// each one's last column, and the multiply–adds of a factorisation.
+/// each one's last column, and the operation count of a factorisation.
 struct Symbolic {
     /// `perm[new] = old`.
     perm: Vec<usize>,
@@ -550,7 +557,7 @@ struct Symbolic {
 }
 
 impl Symbolic {
-    /// The multiply–adds of a factorisation in the ordering `perm`, `Σ count_j²` over the
+    /// The operation count of a factorisation in the ordering `perm`, `Σ count_j²` over the
     /// columns' counts of rows below the diagonal, counted without building `L`'s pattern: the
     /// rows of `L`'s row `i` are the columns on the elimination tree's paths from the matrix's
     /// own entries of that row up to `i` (the row subtrees), so one walk per row counts them in
@@ -1032,8 +1039,8 @@ mod tests {
         stage
     }
 
-    /// Over a horizon the analysis keeps the cheapest of AMD's ordering and the windowed ones,
-    /// and the factorisation solves the system in every one of them.
+    /// Over a horizon the analysis keeps the cheapest of AMD's ordering and the windowed ones
+    /// (AMD's unless one saves enough), and the factorisation solves the system in every one.
     #[test]
     fn keeps_the_cheapest_ordering_and_solves_in_each() {
         let regularisation = PivotRegularisation {
@@ -1065,7 +1072,10 @@ mod tests {
                 SupernodalLdl::new(&q.colptr, &q.rowval, &q.signs, regularisation).unwrap();
             assert_eq!(amd.ordering(), Ordering::Amd);
             solves(&mut amd);
-            let mut cheapest = (Ordering::Amd, amd.operations());
+            let mut cheapest = (
+                Ordering::Amd,
+                (1.0 - ordering::WINDOWS_MUST_SAVE) * amd.operations(),
+            );
             for windows in ordering::window_counts(stages) {
                 let perm = ordering::windowed(&q.colptr, &q.rowval, &stage, windows).unwrap();
                 let used = Ordering::Windows(windows);
@@ -1093,7 +1103,10 @@ mod tests {
                 perm,
             )
             .unwrap();
-            assert_eq!((staged.ordering(), staged.operations()), cheapest);
+            assert_eq!(staged.ordering(), cheapest.0);
+            if cheapest.0 != Ordering::Amd {
+                assert_eq!(staged.operations(), cheapest.1);
+            }
             solves(&mut staged);
         }
     }

@@ -4,11 +4,12 @@
 //!
 //! The Newton system of the stage-wise OCP without blocking is a grid: the network in one
 //! direction, the horizon in the other. AMD finds a *network-major* ordering (it eliminates the
-//! levels of one tank over the whole horizon, much as condensing does), whose fill grows with
-//! the square of the horizon: on the Barcelona-size system `nnz(L)` is 93 k at Np = 24 and
-//! 1.75 M at Np = 168, and the operations 4.8e6 and 8.2e8. Eliminating *stage by stage* (as a
-//! Riccati recursion does) is linear in the horizon, but each stage then carries every level
-//! and every actuator's last input, densely: 9.2e7 operations at Np = 24.
+//! levels of one tank over the whole horizon, much as condensing does), whose fill grows faster
+//! than the horizon: on the benchmark suite's Barcelona-size system `nnz(L)` is 93 k at
+//! Np = 24 and 1.62 M at Np = 168, and the operations (`Σ_j count_j²`) 4.8e6 and 6.5e8.
+//! Eliminating *stage by
+//! stage* (as a Riccati recursion does) is linear in the horizon, but each stage then carries
+//! every level and every actuator's last input, densely: 9.2e7 operations at Np = 24.
 //!
 //! [`windowed`] combines the two. The stages are cut into windows; a variable with a neighbour
 //! in a later window is a *separator*, and once the separators are removed the windows are
@@ -16,12 +17,13 @@
 //! one window after the other, and the separators come last, window by window. AMD sees the
 //! window's interior together with the separators next to it, those joined into a clique, so
 //! that it keeps the fill that reaches the separators small (a constrained ordering in the
-//! manner of CAMD); the separators are then dropped from its order. At Np = 168 on the
-//! Barcelona-size system four windows give 2.1e8 operations (against AMD's 8.2e8) and one
-//! refactorisation takes 40 ms against 330.
+//! manner of CAMD); the separators are then dropped from its order. At Np = 168 on the same
+//! system six windows take 1.75e8 operations and leave `nnz(L)` at 1.10 M; the closed loop's
+//! steps take a quarter to a third less time per iteration.
 //!
-//! Which ordering is used is decided by counting: [`super::ldl::SupernodalLdl::with_stages`]
-//! analyses each candidate and keeps the one with the fewest operations.
+//! Which ordering is used is decided by counting: [`super::ldl::cheapest_ordering`] counts
+//! each candidate's operations and keeps AMD's ordering unless a windowed one saves more than
+//! [`WINDOWS_MUST_SAVE`] of them; [`StagedOrdering`] makes that choice once per pattern.
 
 use std::sync::{Arc, OnceLock};
 
@@ -31,9 +33,9 @@ use super::sparse_kkt::FactorisationFailed;
 /// The stage of each variable of a system over a horizon, and the ordering chosen for its
 /// pattern, shared by every system of that pattern: the first analysis chooses
 /// ([`ldl::cheapest_ordering`]), the others take its permutation. The starts of an MPC step
-/// solve the same Newton system side by side; at Np = 168 on the Barcelona-size network each
-/// analysis of the candidates held some 10 MB more than AMD's alone at its peak, and took
-/// 0.7 s.
+/// solve the same Newton system side by side: on the Barcelona-size network at Np = 168 the
+/// second start's analysis takes 0.09 s with the shared choice and 0.7 s choosing again, and
+/// the closed loop peaked at 238 MiB against 254 (its candidates' transient memory).
 ///
 /// Clones share the choice: every system given one must have the same pattern.
 #[derive(Clone, Debug)]
@@ -74,11 +76,15 @@ impl StagedOrdering {
 }
 
 /// The candidate numbers of windows, each tried where its windows are at least
-/// [`MIN_WINDOW`] stages long.
+/// [`MIN_WINDOW`] stages long (all but the last, which takes the stages left over).
 pub const WINDOW_COUNTS: [usize; 5] = [2, 3, 4, 6, 8];
 
 /// The shortest window tried, in stages: shorter ones leave more separators than interior.
 pub const MIN_WINDOW: usize = 8;
+
+/// The share of AMD's operations a windowed ordering must save (more than) to replace it:
+/// where the two are close a change of ordering buys little time and still alters the rounding.
+pub const WINDOWS_MUST_SAVE: f64 = 0.1;
 
 /// Which ordering an analysis used.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -110,7 +116,8 @@ pub fn window_counts(n_stages: usize) -> impl Iterator<Item = usize> {
 
 /// The windowed ordering (see the module doc) of the symmetric pattern whose upper triangle is
 /// `(colptr, rowval)`, each column `c` at stage `stages[c]`, the stages cut into `windows`
-/// windows of equal length: `perm[new] = old`.
+/// windows of `⌈n_stages / windows⌉` stages (the last takes what is left, and may be shorter or
+/// empty): `perm[new] = old`.
 pub fn windowed(
     colptr: &[usize],
     rowval: &[usize],
@@ -204,6 +211,9 @@ fn interior_order(
         colptr.push(rowval.len());
     }
     drop(lists);
+    // AMD's default settings may treat a large separator clique as dense rows and order them
+    // apart: the interior's order is then less constrained, which costs only operations (and
+    // the counting in `cheapest_ordering` judges it).
     let order = amd(&colptr, &rowval)?;
     for &c in &columns {
         local[c] = NONE;

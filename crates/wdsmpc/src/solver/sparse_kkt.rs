@@ -189,7 +189,8 @@ impl SparseKkt {
         self.factor.as_ref().map(SupernodalLdl::ordering)
     }
 
-    /// The multiply–adds of one factorisation in that ordering (0 before the first).
+    /// The operation count of one factorisation in that ordering (`Σ count_j²`, 0 before the
+    /// first).
     pub fn operations(&self) -> f64 {
         self.factor.as_ref().map_or(0.0, SupernodalLdl::operations)
     }

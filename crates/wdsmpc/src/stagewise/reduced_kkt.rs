@@ -812,9 +812,8 @@ mod tests {
     }
 
     /// Over a week without blocking (a generated 16-tank network) the full Newton system is
-    /// ordered in windows of stages,
-    /// with fewer operations than AMD's ordering of the whole, and its solution is AMD's to
-    /// 1e-9 of its size, both as accurate.
+    /// ordered in windows of stages, with fewer than half the operations of AMD's ordering of
+    /// the whole, and its solution is AMD's to 1e-9 of its size, both as accurate.
     #[test]
     fn orders_a_week_in_windows_of_stages() {
         let s = structure_over(16, Strategy::None, Some(168));
