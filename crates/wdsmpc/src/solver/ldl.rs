@@ -130,7 +130,7 @@ impl SupernodalLdl {
         perm: Vec<usize>,
     ) -> Result<Self, FactorisationFailed> {
         check_pattern(colptr, rowval, signs)?;
-        if !is_permutation(&perm, signs.len()) {
+        if !ordering::is_permutation(&perm, signs.len()) {
             return Err(FactorisationFailed);
         }
         let symbolic = Symbolic::of(colptr, rowval, perm);
@@ -533,15 +533,6 @@ pub fn cheapest_ordering(
         }
     }
     Ok((best.0, best.2))
-}
-
-/// Whether `perm` holds each of `0..n` once.
-fn is_permutation(perm: &[usize], n: usize) -> bool {
-    let mut seen = vec![false; n];
-    perm.len() == n
-        && perm
-            .iter()
-            .all(|&p| p < n && !std::mem::replace(&mut seen[p], true))
 }
 
 /// The symbolic analysis of one ordering: the permuted entries, the supernodes and the rows of

@@ -162,6 +162,15 @@ pub fn windowed(
     Ok(perm)
 }
 
+/// Whether `perm` holds each of `0..n` once.
+pub fn is_permutation(perm: &[usize], n: usize) -> bool {
+    let mut seen = vec![false; n];
+    perm.len() == n
+        && perm
+            .iter()
+            .all(|&p| p < n && !std::mem::replace(&mut seen[p], true))
+}
+
 /// No column.
 const NONE: usize = usize::MAX;
 
@@ -290,14 +299,6 @@ mod tests {
             }
         }
         (colptr, rowval, stage)
-    }
-
-    fn is_permutation(perm: &[usize], n: usize) -> bool {
-        let mut seen = vec![false; n];
-        perm.len() == n
-            && perm
-                .iter()
-                .all(|&p| p < n && !std::mem::replace(&mut seen[p], true))
     }
 
     #[test]
