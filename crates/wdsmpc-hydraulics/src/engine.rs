@@ -214,8 +214,18 @@ impl std::fmt::Debug for Engine {
     }
 }
 
-/// Serialises `EN_open` across threads (see [`Engine::open`]).
-static OPEN_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+/// Serialises EPANET's calls that tokenise text across threads: `EN_open` (see
+/// [`Engine::open`]) and `EN_saveinpfile`, which reads the input file again with `strtok` to
+/// copy its auxiliary sections.
+static PARSER_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Holds [`PARSER_LOCK`] (a panic on another thread while it was held leaves no state to mend:
+/// the lock guards no data).
+fn parser_lock() -> std::sync::MutexGuard<'static, ()> {
+    PARSER_LOCK
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
 static REPORT_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 fn c_string(s: &str) -> Result<CString, EngineError> {
@@ -290,9 +300,7 @@ impl Engine {
         // EPANET's input parser is not reentrant (its tokeniser keeps state between calls):
         // files opened on two threads at once were seen to fail at random with "invalid option
         // value" in [TIMES] (4 of 60 runs of the test binary). One file is parsed at a time.
-        let parsing = OPEN_LOCK
-            .lock()
-            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        let parsing = parser_lock();
         // SAFETY: the project handle is live and the strings outlive the call.
         let code = unsafe { ffi::EN_open(ph, inp_c.as_ptr(), rpt_c.as_ptr(), out_c.as_ptr()) };
         drop(parsing);
@@ -822,8 +830,13 @@ impl Engine {
     /// Writes the project as an `.inp` file.
     pub fn save_inp(&self, path: &Path) -> Result<(), EngineError> {
         let c = path_c_string(path)?;
+        // EPANET copies the input file's auxiliary sections with `strtok`, whose state an
+        // `EN_open` on another thread shares: in CI an open beside a save failed with "invalid
+        // option value 1.0000" on a timer control (`AT TIME 1.0000 HOURS`) of the saved file.
+        let parsing = parser_lock();
         // SAFETY: live handle, NUL-terminated path.
         let code = unsafe { ffi::EN_saveinpfile(self.ph, c.as_ptr()) };
+        drop(parsing);
         self.check(code, "EN_saveinpfile", || path.display().to_string())?;
         Ok(())
     }
