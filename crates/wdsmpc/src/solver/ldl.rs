@@ -232,7 +232,6 @@ impl SupernodalLdl {
     /// The operation count of one factorisation, as the analysis counted it: the usual flop
     /// measure `Σ count_j²` over the columns' counts of rows below the diagonal (about twice
     /// the multiply–adds of the lower triangle's updates), for comparing orderings.
-    /// (`Σ (rows below the diagonal)²` over the columns).
     pub fn operations(&self) -> f64 {
         self.operations
     }
@@ -555,10 +554,7 @@ impl Symbolic {
     /// `O(nnz(L))` time and `O(nnz(A))` memory. It equals [`Self::of`]'s count.
     fn operations_of(colptr: &[usize], rowval: &[usize], perm: &[usize]) -> f64 {
         let n = perm.len();
-        let mut iperm = vec![0; n];
-        for (new, &old) in perm.iter().enumerate() {
-            iperm[old] = new;
-        }
+        let iperm = inverse(perm);
         let upper = Pattern::of(
             n,
             (0..n).flat_map(|c| {
@@ -589,10 +585,7 @@ impl Symbolic {
 
     fn of(colptr: &[usize], rowval: &[usize], perm: Vec<usize>) -> Self {
         let n = perm.len();
-        let mut iperm = vec![0; n];
-        for (new, &old) in perm.iter().enumerate() {
-            iperm[old] = new;
-        }
+        let iperm = inverse(&perm);
         let mut entries = Vec::with_capacity(rowval.len());
         for c in 0..n {
             for &r in &rowval[colptr[c]..colptr[c + 1]] {
@@ -623,6 +616,15 @@ impl Symbolic {
             operations,
         }
     }
+}
+
+/// The inverse of the permutation `perm`: `inverse(perm)[perm[i]] = i`.
+fn inverse(perm: &[usize]) -> Vec<usize> {
+    let mut iperm = vec![0; perm.len()];
+    for (new, &old) in perm.iter().enumerate() {
+        iperm[old] = new;
+    }
+    iperm
 }
 
 /// A CSC pattern built from `(column, row)` pairs, each column's rows ascending.
