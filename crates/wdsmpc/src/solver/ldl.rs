@@ -114,9 +114,15 @@ impl SupernodalLdl {
         signs: &[i8],
         regularisation: PivotRegularisation,
     ) -> Result<Self, FactorisationFailed> {
-        check_pattern(colptr, rowval, signs)?;
+        check_pattern(colptr, rowval, signs.len())?;
         let perm = ordering::amd(colptr, rowval)?;
-        Self::with_ordering(colptr, rowval, signs, regularisation, Ordering::Amd, perm)
+        let symbolic = Symbolic::of(colptr, rowval, perm);
+        Ok(Self::from_symbolic(
+            symbolic,
+            signs,
+            regularisation,
+            Ordering::Amd,
+        ))
     }
 
     /// [`Self::new`] in a given ordering, `perm[new] = old` (as [`cheapest_ordering`] or
@@ -129,7 +135,7 @@ impl SupernodalLdl {
         ordering: Ordering,
         perm: Vec<usize>,
     ) -> Result<Self, FactorisationFailed> {
-        check_pattern(colptr, rowval, signs)?;
+        check_pattern(colptr, rowval, signs.len())?;
         if !ordering::is_permutation(&perm, signs.len()) {
             return Err(FactorisationFailed);
         }
@@ -480,16 +486,16 @@ fn subtract_columns(
 }
 
 /// The pattern `(colptr, rowval)` as the analysis takes it: column pointers that start at 0,
-/// end at the pattern's length and never decrease, the upper triangle only, one sign per
-/// column.
+/// end at the pattern's length and never decrease, the upper triangle only, `columns`
+/// columns.
 fn check_pattern(
     colptr: &[usize],
     rowval: &[usize],
-    signs: &[i8],
+    columns: usize,
 ) -> Result<(), FactorisationFailed> {
     let n = colptr.len().checked_sub(1).ok_or(FactorisationFailed)?;
     let pointers = colptr[0] == 0 && colptr[n] == rowval.len() && colptr.is_sorted();
-    if signs.len() != n || !pointers {
+    if columns != n || !pointers {
         return Err(FactorisationFailed);
     }
     let upper = (0..n).all(|c| rowval[colptr[c]..colptr[c + 1]].iter().all(|&r| r <= c));
@@ -511,11 +517,7 @@ pub fn cheapest_ordering(
     rowval: &[usize],
     stages: &[usize],
 ) -> Result<(Ordering, Vec<usize>), FactorisationFailed> {
-    let n = colptr.len().checked_sub(1).ok_or(FactorisationFailed)?;
-    check_pattern(colptr, rowval, &vec![1; n])?;
-    if stages.len() != n {
-        return Err(FactorisationFailed);
-    }
+    check_pattern(colptr, rowval, stages.len())?;
     let amd = ordering::amd(colptr, rowval)?;
     let to_beat =
         (1.0 - ordering::WINDOWS_MUST_SAVE) * Symbolic::operations_of(colptr, rowval, &amd);

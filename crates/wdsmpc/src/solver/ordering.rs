@@ -7,9 +7,9 @@
 //! levels of one tank over the whole horizon, much as condensing does), whose fill grows faster
 //! than the horizon: on the benchmark suite's Barcelona-size system `nnz(L)` is 93 k at
 //! Np = 24 and 1.62 M at Np = 168, and the operations (`Σ_j count_j²`) 4.8e6 and 6.5e8.
-//! Eliminating *stage by
-//! stage* (as a Riccati recursion does) is linear in the horizon, but each stage then carries
-//! every level and every actuator's last input, densely: 9.2e7 operations at Np = 24.
+//! Eliminating *stage by stage* (as a Riccati recursion does) is linear in the horizon, but
+//! each stage then carries every level and every actuator's last input, densely: 9.2e7
+//! operations at Np = 24.
 //!
 //! [`windowed`] combines the two. The stages are cut into windows; a variable with a neighbour
 //! in a later window is a *separator*, and once the separators are removed the windows are

@@ -656,15 +656,11 @@ mod tests {
     /// Returns the full solution, the reduced one and each one's residual in the exact system.
     fn both_solutions(s: &StagewiseStructure, seed: u64, lo: f64, hi: f64) -> [(Vec<f64>, f64); 2] {
         let (p_values, terms, rhs) = random_system(s, seed, lo, hi);
-        let exact = Refinement {
-            tolerance: 1e-15,
-            max_steps: 10,
-        };
         let mut full = SparseKkt::new(
             s.p_colptr.clone(),
             s.p_rowval.clone(),
             &s.constraints,
-            exact,
+            EXACT,
         );
         full.factor(&p_values, |r| terms[r]).expect("full factors");
         let mut reduced = ReducedKkt::new(s);
@@ -689,6 +685,12 @@ mod tests {
         let rows = s.constraints.rows();
         crate::linalg::norm_inf(&kkt_residual(pattern, &rows, terms, rhs, sol))
     }
+
+    /// The full system's solves refined to the last digits: the reference solution.
+    const EXACT: Refinement = Refinement {
+        tolerance: 1e-15,
+        max_steps: 10,
+    };
 
     /// Random Hessian values, row terms and right-hand side for the Newton systems of `s`.
     fn random_system(
@@ -818,16 +820,12 @@ mod tests {
     fn orders_a_week_in_windows_of_stages() {
         let s = structure_over(16, Strategy::None, Some(168));
         let (p_values, terms, rhs) = random_system(&s, 5, -6.0, 2.0);
-        let refinement = Refinement {
-            tolerance: 1e-15,
-            max_steps: 10,
-        };
         let new = || {
             SparseKkt::new(
                 s.p_colptr.clone(),
                 s.p_rowval.clone(),
                 &s.constraints,
-                refinement,
+                EXACT,
             )
         };
         let mut amd = new();
