@@ -16,10 +16,11 @@ use crate::model::JunctionBalance;
 use crate::network::Network;
 use crate::ocp::{KktResiduals, ObjectiveParts, OcpData, OcpStructure};
 use crate::scenario::Scenario;
+use crate::solver::sqp::best_of;
 use crate::solver::working_set::WorkingSetStats;
 use crate::solver::{
-    self, qp, CondensedSqp, QpFormulation, SqpResult, SqpSettings, SqpStatus, SqpWorkspace,
-    StartPoint,
+    self, interior_point, qp, CondensedSqp, QpFormulation, SqpResult, SqpSettings, SqpStatus,
+    SqpWorkspace, StartPoint,
 };
 use crate::stagewise::{StagewiseSqp, StagewiseStructure, StagewiseWorkspace};
 
@@ -400,29 +401,71 @@ impl Mpc {
                 let starts = distinct(starts_z.iter().map(|(p, z)| (*p, inst.point_of(s, z))));
                 let settings = &self.settings;
                 let mut helper = helper;
-                let mut solve_all = |interior_point: bool, workspaces: &mut [_]| {
-                    solve_starts(&starts, workspaces, helper.as_deref_mut(), |(p, x0), ws| {
-                        let mut problem = StagewiseSqp { s, inst: &inst, ws };
-                        if interior_point {
-                            solver::interior_point::solve_from(&mut problem, x0, *p, settings)
-                        } else {
-                            solver::solve_from(&mut problem, x0, *p, settings)
-                        }
-                    })
+                let mut solve_all = |attempt: Attempt, workspaces: &mut [StagewiseWorkspace]| {
+                    let each =
+                        solve_each(&starts, workspaces, helper.as_deref_mut(), |(p, x0), ws| {
+                            let unfinished = ws.unfinished.take();
+                            let mut problem = StagewiseSqp { s, inst: &inst, ws };
+                            let (result, unfinished) = match attempt {
+                                Attempt::InteriorPoint => {
+                                    interior_point::solve_resumable(&mut problem, x0, *p, settings)
+                                }
+                                Attempt::Continue => {
+                                    let more = settings.interior_point_extra_iterations;
+                                    match unfinished {
+                                        Some(from) => {
+                                            let (mut result, unfinished) = interior_point::resume(
+                                                &mut problem,
+                                                from,
+                                                more,
+                                                settings,
+                                            );
+                                            result.info.interior_point_continuations = 1;
+                                            (result, unfinished)
+                                        }
+                                        // This start did not stop at the cap: nothing to go on with.
+                                        None => return None,
+                                    }
+                                }
+                                Attempt::Sqp => {
+                                    (solver::solve_from(&mut problem, x0, *p, settings), None)
+                                }
+                            };
+                            ws.unfinished = unfinished;
+                            Some(result)
+                        });
+                    each.into_iter().flatten().collect::<Vec<_>>()
                 };
-                let first = solve_all(settings.method.interior_point(), workspaces);
-                let result =
-                    if !settings.method.interior_point() || first.status == SqpStatus::Converged {
-                        first
-                    } else {
-                        // No start converged: each goes to the SQP from the same point, and the
-                        // report keeps both attempts. (Where one start converged, the SQP is not
-                        // run for the others: on Barcelona at Np = 168 it took 59 s for one.)
-                        let mut again = solve_all(false, workspaces);
-                        again.info.sqp_fallbacks += starts.len();
-                        let time = first.info.solve_time_s + again.info.solve_time_s;
-                        solver::sqp::best_of(vec![first, again], time)
+                let clock = std::time::Instant::now();
+                let elapsed = || clock.elapsed().as_secs_f64();
+                let result = if settings.method.interior_point() {
+                    let mut attempts = vec![best_of(
+                        solve_all(Attempt::InteriorPoint, workspaces),
+                        elapsed(),
+                    )];
+                    // No start converged: those that stopped at the cap go on from where they
+                    // stopped, then every start goes to the SQP from its starting point if none
+                    // converged still. The report keeps every attempt. (Where one start converged
+                    // the others are not solved again: on Barcelona at Np = 168 the SQP took 59 s
+                    // for one.)
+                    let converged = |attempts: &[SqpResult]| {
+                        attempts.iter().any(|r| r.status == SqpStatus::Converged)
                     };
+                    if !converged(&attempts) && settings.interior_point_extra_iterations > 0 {
+                        let continued = solve_all(Attempt::Continue, workspaces);
+                        if !continued.is_empty() {
+                            attempts.push(best_of(continued, elapsed()));
+                        }
+                    }
+                    if !converged(&attempts) {
+                        let mut again = best_of(solve_all(Attempt::Sqp, workspaces), elapsed());
+                        again.info.sqp_fallbacks += starts.len();
+                        attempts.push(again);
+                    }
+                    best_of(attempts, elapsed())
+                } else {
+                    best_of(solve_all(Attempt::Sqp, workspaces), elapsed())
+                };
                 let plan = Plan::new(
                     &inst.data,
                     inst.inputs(s, &result.w),
@@ -532,9 +575,21 @@ fn solve_starts<W: Send>(
     run: impl Fn(&Start, &mut W) -> SqpResult + Sync,
 ) -> SqpResult {
     let clock = std::time::Instant::now();
+    let results = solve_each(starts, workspaces, helper, run);
+    best_of(results, clock.elapsed().as_secs_f64())
+}
+
+/// `run` on every start, each on its own workspace, every second one on the `helper` thread
+/// when there is one; the outcomes in the order of the starts.
+fn solve_each<W: Send, R: Send>(
+    starts: &[Start],
+    workspaces: &mut [W],
+    helper: Option<&mut HelperThread>,
+    run: impl Fn(&Start, &mut W) -> R + Sync,
+) -> Vec<R> {
     let run = &run;
     let pairs = starts.iter().zip(workspaces.iter_mut());
-    let results: Vec<SqpResult> = match helper {
+    match helper {
         Some(helper) if starts.len() > 1 => {
             // The helper takes every second start, this thread the others.
             let (here, beside): (Vec<_>, Vec<_>) = pairs.enumerate().partition(|(i, _)| i % 2 == 0);
@@ -550,8 +605,18 @@ fn solve_starts<W: Send>(
             all.into_iter().map(|(_, result)| result).collect()
         }
         _ => pairs.map(|(start, ws)| run(start, ws)).collect(),
-    };
-    solver::sqp::best_of(results, clock.elapsed().as_secs_f64())
+    }
+}
+
+/// What [`Mpc::step`] asks of each start of the stage-wise OCP.
+#[derive(Clone, Copy)]
+enum Attempt {
+    /// The interior-point method from the start.
+    InteriorPoint,
+    /// The interior-point run that stopped at its cap, continued.
+    Continue,
+    /// The SQP from the start.
+    Sqp,
 }
 
 /// A starting point and the first iterate from it.

@@ -190,6 +190,7 @@ pub fn plan_json(
         "qp_iterations": info.qp_iterations,
         "qp_rescues": info.qp_rescues,
         "sqp_fallbacks": info.sqp_fallbacks,
+        "interior_point_continuations": info.interior_point_continuations,
         "kkt_residual": plan.kkt.max(),
         "kkt": plan.kkt,
         "objective": plan.objective,

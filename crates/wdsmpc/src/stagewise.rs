@@ -40,7 +40,7 @@ use crate::network::Network;
 use crate::ocp::{
     add_negative_curvature, largest_fraction, Convexification, ObjectiveParts, OcpData, OcpPump,
 };
-use crate::solver::interior_point::{BarrierProblem, NewtonSystem, BARRIER_REFINEMENT};
+use crate::solver::interior_point::{BarrierProblem, NewtonSystem, Unfinished, BARRIER_REFINEMENT};
 use crate::solver::ordering::StagedOrdering;
 use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome};
 use crate::solver::settings::{KktForm, QpSettings, SqpSettings};
@@ -467,6 +467,7 @@ impl StagewiseStructure {
             scratch: (Vec::new(), Vec::new()),
             convexification: Convexification::default(),
             exact_curvature: false,
+            unfinished: None,
         }
     }
 }
@@ -493,6 +494,9 @@ pub struct StagewiseWorkspace {
     convexification: Convexification,
     /// Whether the interior point's next Hessian keeps all of the pumps' curvature.
     exact_curvature: bool,
+    /// The interior-point run of this workspace's start that stopped at its iteration cap, to
+    /// be continued (`interior_point_extra_iterations`).
+    pub unfinished: Option<Unfinished>,
 }
 
 impl StagewiseInstance {

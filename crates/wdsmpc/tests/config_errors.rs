@@ -376,6 +376,13 @@ fn bad_solver_setting_is_rejected() {
         ),
         &["interior_point_max_iterations", "0", ">= 1"],
     );
+    rejects(
+        &edited(
+            "starts = [\"warm\", \"hold\"]",
+            "starts = [\"warm\", \"hold\"]\ninterior_point_extra_iterations = -5",
+        ),
+        &["interior_point_extra_iterations", "-5"],
+    );
 }
 
 #[test]

@@ -156,14 +156,15 @@ fn the_interior_point_closed_loop_converges_and_is_not_worse_than_the_sqps() {
     }
 }
 
-/// When no start converges with the interior-point method, the starts go to the SQP, and the step
-/// reports both attempts.
+/// When no start converges with the interior-point method (and it may not go on), the starts go to
+/// the SQP, and the step reports both attempts.
 #[test]
 fn a_start_the_interior_point_method_does_not_finish_goes_to_the_sqp() {
     let problem = common::generated_problem(4, 2);
     let mut controller = problem.controller.clone();
     controller.solver.qp.formulation = QpFormulation::Stagewise;
     controller.solver.interior_point_max_iterations = 2;
+    controller.solver.interior_point_extra_iterations = 0;
     let sample = problem.scenario.sample_time_h;
     let mut mpc = Mpc::new(&problem.network, sample, &controller, Strategy::Idib).unwrap();
     let step = common::first_step(&problem, &mut mpc);
@@ -197,4 +198,65 @@ fn a_start_the_interior_point_method_does_not_finish_goes_to_the_sqp() {
     assert_eq!(info.sqp_fallbacks, 2, "{info:?}");
     let methods: Vec<_> = info.starts.iter().map(|s| s.method).collect();
     assert_eq!(methods, ["interior-point", "interior-point", "sqp", "sqp"]);
+}
+
+/// When no start converges within `interior_point_max_iterations`, the starts that stopped there go
+/// on for `interior_point_extra_iterations` more from where they stopped: the steps' plans are
+/// those of one run without the cap, to the bit, and none goes to the SQP.
+#[test]
+fn starts_stopped_at_the_cap_go_on_from_where_they_stopped() {
+    let problem = common::generated_problem(4, 2);
+    let sample = problem.scenario.sample_time_h;
+    let controller_with = |cap: usize, extra: usize| {
+        let mut controller = problem.controller.clone();
+        controller.solver.qp.formulation = QpFormulation::Stagewise;
+        controller.solver.interior_point_max_iterations = cap;
+        controller.solver.interior_point_extra_iterations = extra;
+        controller
+    };
+    for strategy in [Strategy::None, Strategy::Idib] {
+        let mut capped =
+            Mpc::new(&problem.network, sample, &controller_with(3, 400), strategy).unwrap();
+        let mut whole =
+            Mpc::new(&problem.network, sample, &controller_with(403, 0), strategy).unwrap();
+        let (mut levels, mut input) = (
+            problem.scenario.initial_levels_m.clone(),
+            problem.scenario.input_prev_m3h.clone(),
+        );
+        for k in 0..3 {
+            let data = capped
+                .data_at(&problem.scenario, k, &levels, &input)
+                .unwrap();
+            let (got, want) = (capped.step(data.clone()), whole.step(data));
+            let tag = format!("{strategy} step {k}");
+            let info = &got.result.info;
+            assert_eq!(got.outcome.label(), "converged", "{tag}: {info:?}");
+            assert_eq!(info.sqp_fallbacks, 0, "{tag}: {info:?}");
+            // The first step has one start (the warm start is the hold start), the others two.
+            let starts = if k == 0 { 1 } else { 2 };
+            assert_eq!(info.interior_point_continuations, starts, "{tag}: {info:?}");
+            let attempts: Vec<_> = info
+                .starts
+                .iter()
+                .map(|s| (s.method, s.status.name(), s.iterations))
+                .collect();
+            assert_eq!(attempts.len(), 2 * starts, "{tag}: {attempts:?}");
+            assert!(
+                attempts[..starts]
+                    .iter()
+                    .all(|a| *a == ("interior-point", "max_iterations", 3)),
+                "{tag}: {attempts:?}"
+            );
+            assert_eq!(
+                info.iterations, want.result.info.iterations,
+                "{tag}: iterations in all"
+            );
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got.result.w), bits(&want.result.w), "{tag}: the plan");
+            assert_eq!(got.result.start, want.result.start, "{tag}");
+            assert_eq!(bits(&got.input), bits(&want.input), "{tag}: the input");
+            levels = got.plan.levels[0].clone();
+            input = got.input.clone();
+        }
+    }
 }

@@ -26,6 +26,9 @@ pub struct SqpInfo {
     pub qp_rescues: usize,
     /// Starts the interior-point method did not converge from, solved again by the SQP.
     pub sqp_fallbacks: usize,
+    /// Starts the interior-point method went on with past `interior_point_max_iterations`
+    /// (when no start converged within them).
+    pub interior_point_continuations: usize,
     /// Wall time of the whole solve [s].
     pub solve_time_s: f64,
     pub starts: Vec<StartReport>,

@@ -46,8 +46,12 @@
 //!   closed loop, the same cost to 7e-7).
 //! - **The stop test** is the SQP's own ([`KktResiduals`] with `y` as the multipliers), so a
 //!   converged result meets the same KKT tolerance, and also the duality gap `Σ s_r y_r` within
-//!   the tolerance relative to the objective (`gap_allowed`). When no start of a step converges,
-//!   every start goes to the SQP ([`crate::mpc`]).
+//!   the tolerance relative to the objective (`gap_allowed`).
+//! - **Past the cap.** A run that reaches its iteration cap can be continued from where it
+//!   stopped ([`solve_resumable`], [`resume`]), with the same iterates as one longer run. When
+//!   no start of a step converges within `interior_point_max_iterations`, the MPC continues
+//!   those for `interior_point_extra_iterations`, and only then hands every start to the SQP
+//!   ([`crate::mpc`]).
 
 use std::time::Instant;
 
@@ -193,25 +197,94 @@ pub fn solve_from<P: BarrierProblem>(
     start: StartPoint,
     settings: &SqpSettings,
 ) -> SqpResult {
+    solve_resumable(p, x0, start, settings).0
+}
+
+/// Where a run stopped at its iteration cap without converging, for [`resume`]: the iterate
+/// and everything else the iteration carries from one iteration to the next (the merit's
+/// weight, the objective and `Σ ln s_r` at the iterate). The problem's own state (its
+/// workspace) must not change in between.
+pub struct Unfinished {
+    start: StartPoint,
+    it: Iterate,
+    objective: f64,
+    log_slacks: f64,
+    merit_weight: f64,
+    /// Iterations done in all, over every run so far.
+    iterations: usize,
+}
+
+/// [`solve_from`], with where it stopped when it reached `interior_point_max_iterations`
+/// without converging.
+pub fn solve_resumable<P: BarrierProblem>(
+    p: &mut P,
+    x0: &[f64],
+    start: StartPoint,
+    settings: &SqpSettings,
+) -> (SqpResult, Option<Unfinished>) {
     let clock = Instant::now();
+    let (a, b, n_eq) = p.rows();
+    let it = initial_iterate(a, b, n_eq, x0, &p.gradient(x0));
+    let objective = p.objective(&it.x);
+    let log_slacks = log_sum(&it.s[n_eq..]);
+    let from = Unfinished {
+        start,
+        it,
+        objective,
+        log_slacks,
+        merit_weight: 0.0,
+        iterations: 0,
+    };
+    run(
+        p,
+        from,
+        settings.interior_point_max_iterations,
+        settings,
+        clock,
+    )
+}
+
+/// Continues an [`Unfinished`] run for up to `more` iterations: the same iterates as one run
+/// with that many more allowed. The result counts the iterations of this run only.
+pub fn resume<P: BarrierProblem>(
+    p: &mut P,
+    from: Unfinished,
+    more: usize,
+    settings: &SqpSettings,
+) -> (SqpResult, Option<Unfinished>) {
+    let cap = from.iterations + more;
+    run(p, from, cap, settings, Instant::now())
+}
+
+/// The iteration from `from` until it converges, fails or has done `cap` iterations in all.
+fn run<P: BarrierProblem>(
+    p: &mut P,
+    from: Unfinished,
+    cap: usize,
+    settings: &SqpSettings,
+    clock: Instant,
+) -> (SqpResult, Option<Unfinished>) {
     let (a, b, n_eq) = p.rows();
     let (a, b): (Constraints, Vec<f64>) = (a.clone(), b.to_vec());
     let rows = a.rows();
     let m = b.len();
     let n_ineq = (m - n_eq).max(1) as f64;
-    let mut it = initial_iterate(&a, &b, n_eq, x0, &p.gradient(x0));
-    // The objective and `Σ ln s_r` at the iterate, carried over from the line search that
-    // accepted it.
-    let mut objective = p.objective(&it.x);
-    let mut log_slacks = log_sum(&it.s[n_eq..]);
+    let Unfinished {
+        start,
+        mut it,
+        // The objective and `Σ ln s_r` at the iterate, carried over from the line search that
+        // accepted it.
+        mut objective,
+        mut log_slacks,
+        mut merit_weight,
+        mut iterations,
+    } = from;
     let mut info = SqpInfo::default();
     let mut status = SqpStatus::MaxIterations;
-    let mut merit_weight: f64 = 0.0;
     let condensed = p.condensed_rows().to_vec();
     let condensed_list: Vec<usize> = (0..m).filter(|&r| condensed[r]).collect();
-    let mut kkt = KktResiduals::default();
+    let mut kkt: KktResiduals;
     let mut converged = false;
-    let max_iterations = settings.interior_point_max_iterations;
     // The iteration's vectors, kept from one iteration to the next.
     let (mut ax, mut dual, mut residual) = (Vec::new(), Vec::new(), Vec::new());
     let (mut weight, mut primal, mut terms) = (Vec::new(), Vec::new(), Vec::new());
@@ -220,7 +293,7 @@ pub fn solve_from<P: BarrierProblem>(
     let (mut aim, mut other_aim, mut trial_y) = (Vec::new(), Vec::new(), Vec::new());
     let (mut x_try, mut s_try, mut x_far, mut s_far) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for _ in 0..=max_iterations {
+    loop {
         // The SQP's stop test at the iterate, with `y` as the multipliers, and the duality gap.
         let g = p.gradient(&it.x);
         rows.mul_into(&it.x, &mut ax);
@@ -234,9 +307,10 @@ pub fn solve_from<P: BarrierProblem>(
             converged = true;
             break;
         }
-        if info.iterations == max_iterations {
+        if iterations == cap {
             break;
         }
+        iterations += 1;
         info.iterations += 1;
         let floor = MU_FLOOR * allowed / n_ineq;
         let (s_ineq, y_ineq) = (&it.s[n_eq..], &it.y[n_eq..]);
@@ -480,13 +554,25 @@ pub fn solve_from<P: BarrierProblem>(
         info.message = Some("non-finite iterate".into());
     }
     info.solve_time_s = clock.elapsed().as_secs_f64();
+    let unfinished = (status == SqpStatus::MaxIterations).then(|| Unfinished {
+        start,
+        it: Iterate {
+            x: it.x.clone(),
+            s: it.s.clone(),
+            y: it.y.clone(),
+        },
+        objective,
+        log_slacks,
+        merit_weight,
+        iterations,
+    });
     let end = SolveEnd {
         status,
         kkt,
         start,
         method: "interior-point",
     };
-    finish(p, it.x, it.y, end, info)
+    (finish(p, it.x, it.y, end, info), unfinished)
 }
 
 /// `x0` with each slack at its row's distance to the bound, but at least [`INITIAL_SLACK`]
@@ -788,6 +874,69 @@ mod tests {
             assert!((r.y[1] - 2.0).abs() < 1e-7, "μ {:?}", r.y);
             assert!(r.y[2].abs() < 1e-8, "inactive row {:?}", r.y);
             assert!(r.info.iterations < 30, "iterations {}", r.info.iterations);
+        }
+    }
+
+    /// A run stopped at any cap and resumed takes the iterates of one run without the cap: the
+    /// same solution to the bit, the same iterations in all.
+    #[test]
+    fn a_resumed_run_is_the_run_without_its_cap() {
+        let settings = SqpSettings {
+            kkt_tolerance: 1e-10,
+            ..SqpSettings::default()
+        };
+        for condense in [false, true] {
+            let whole = solve_resumable(
+                &mut HandProblem::new(condense),
+                &[3.0, 3.0],
+                StartPoint::Warm,
+                &settings,
+            );
+            assert_eq!(whole.0.status, SqpStatus::Converged);
+            assert!(
+                whole.1.is_none(),
+                "a converged run leaves nothing to resume"
+            );
+            let n = whole.0.info.iterations;
+            assert!(n > 3, "iterations {n}");
+            for cap in 1..n {
+                let capped = SqpSettings {
+                    interior_point_max_iterations: cap,
+                    ..settings.clone()
+                };
+                let mut p = HandProblem::new(condense);
+                let (first, unfinished) =
+                    solve_resumable(&mut p, &[3.0, 3.0], StartPoint::Warm, &capped);
+                assert_eq!(first.status, SqpStatus::MaxIterations, "cap {cap}");
+                assert_eq!(first.info.iterations, cap);
+                let unfinished = unfinished.expect("stopped at the cap");
+                // Resumed in two parts: one iteration, then the rest.
+                let (second, unfinished) = resume(&mut p, unfinished, 1, &capped);
+                assert_eq!(second.info.iterations, 1, "cap {cap}");
+                let mut done = cap + 1;
+                let last = match unfinished {
+                    Some(u) => {
+                        let (r, rest) = resume(&mut p, u, n, &capped);
+                        assert!(rest.is_none(), "cap {cap}");
+                        done += r.info.iterations;
+                        r
+                    }
+                    None => second,
+                };
+                assert_eq!(last.status, SqpStatus::Converged, "cap {cap}");
+                assert_eq!(done, n, "cap {cap}: iterations in all");
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(&last.w),
+                    bits(&whole.0.w),
+                    "cap {cap} condense {condense}"
+                );
+                assert_eq!(
+                    bits(&last.y),
+                    bits(&whole.0.y),
+                    "cap {cap} condense {condense}"
+                );
+            }
         }
     }
 

@@ -213,10 +213,14 @@ pub struct SqpSettings {
     pub parallel_min_step_ms: f64,
     /// How the stage-wise OCP is solved (the condensed one always by the SQP).
     pub method: NlpMethod,
-    /// Interior-point iterations allowed per start; when no start of a step converges within
-    /// them, every start goes to the SQP (on the Barcelona-size network a start takes 40 to
-    /// 130).
+    /// Interior-point iterations allowed per start (on the Barcelona-size network a start takes
+    /// 40 to 130 at Np = 24) ...
     pub interior_point_max_iterations: usize,
+    /// ... and how many more each start that reached that cap may go on for, from where it
+    /// stopped, when no start of the step converged within it. A start still unconverged then
+    /// goes to the SQP; 0 sends them to the SQP at once. The Barcelona preset's cold plan at
+    /// Np = 168 needs 271 iterations; the SQP took over 15 minutes there.
+    pub interior_point_extra_iterations: usize,
     /// How the interior-point method solves its Newton systems.
     pub kkt_system: KktForm,
     /// Whether the interior-point method adds centrality correctors (Gondzio) to its steps:
@@ -315,6 +319,7 @@ impl Default for SqpSettings {
             parallel_min_step_ms: 0.0,
             method: NlpMethod::Auto,
             interior_point_max_iterations: 200,
+            interior_point_extra_iterations: 300,
             kkt_system: KktForm::Auto,
             centrality_correctors: Switch::Auto,
             exact_curvature: Switch::Auto,

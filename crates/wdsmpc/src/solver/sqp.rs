@@ -439,6 +439,7 @@ pub fn best_of(results: Vec<SqpResult>, solve_time_s: f64) -> SqpResult {
         total.qp_iterations += r.info.qp_iterations;
         total.qp_rescues += r.info.qp_rescues;
         total.sqp_fallbacks += r.info.sqp_fallbacks;
+        total.interior_point_continuations += r.info.interior_point_continuations;
         total.starts.extend(r.info.starts.iter().cloned());
         if total.message.is_none() {
             total.message.clone_from(&r.info.message);
