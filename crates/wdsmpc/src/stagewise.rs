@@ -464,6 +464,9 @@ impl StagewiseStructure {
             barrier_kkt: None,
             p_values: vec![0.0; self.p_rowval.len()],
             block: Mat::zeros(self.n_blocks, self.n_blocks),
+            base: Mat::zeros(self.n_blocks, self.n_blocks),
+            negative: Mat::zeros(self.n_blocks, self.n_blocks),
+            evaluation: Evaluation::default(),
             scratch: (Vec::new(), Vec::new()),
             convexification: Convexification::default(),
             exact_curvature: false,
@@ -487,8 +490,13 @@ pub struct StagewiseWorkspace {
     /// The interior-point method's Newton system, made at its first use.
     barrier_kkt: Option<BarrierKkt>,
     p_values: Vec<f64>,
-    /// One `M_a` at a time.
+    /// One `M_a` at a time, ...
     block: Mat,
+    /// ... the block every actuator starts from, and the negative curvature kept apart.
+    base: Mat,
+    negative: Mat,
+    /// What the objective, its gradient and the Hessian compute on their way.
+    evaluation: Evaluation,
     /// Scratch space of the curvature rule: the interior point's, and the SQP's.
     scratch: (Vec<f64>, Vec<f64>),
     convexification: Convexification,
@@ -499,33 +507,42 @@ pub struct StagewiseWorkspace {
     pub unfinished: Option<Unfinished>,
 }
 
+/// The inputs `u` and their increments `du` at one point (Np · nu each), and the objective's
+/// gradient in `u`, kept from one evaluation to the next.
+#[derive(Default)]
+struct Evaluation {
+    u: Vec<f64>,
+    du: Vec<f64>,
+    gu: Vec<f64>,
+}
+
 impl StagewiseInstance {
     /// The inputs over the horizon (Np · nu, step-major) of the variables `x`.
     pub fn inputs(&self, s: &StagewiseStructure, x: &[f64]) -> Vec<f64> {
-        self.mapped(s, x, &s.s_terms, &self.offset)
+        let mut out = Vec::new();
+        self.mapped_into(s, x, &s.s_terms, &self.offset, &mut out);
+        out
     }
 
-    /// The input increments `u_j − u_{j−1}` (Np · nu).
-    fn increments(&self, s: &StagewiseStructure, x: &[f64]) -> Vec<f64> {
-        self.mapped(s, x, &s.d_terms, &self.offset_delta)
-    }
-
-    fn mapped(
+    /// `out = offset + Σ_i terms[j][i] x_i` per step `j` (Np · nu): the inputs or their
+    /// increments, `out`'s storage kept.
+    fn mapped_into(
         &self,
         s: &StagewiseStructure,
         x: &[f64],
         terms: &[Vec<(usize, f64)>],
         offset: &[f64],
-    ) -> Vec<f64> {
+        out: &mut Vec<f64>,
+    ) {
         let nu = s.n_inputs;
-        let mut out = offset.to_vec();
+        out.clear();
+        out.extend_from_slice(offset);
         for (j, terms) in terms.iter().enumerate() {
             let uj = &mut out[j * nu..(j + 1) * nu];
             for &(i, c) in terms {
                 linalg::axpy(c, &x[i * nu..(i + 1) * nu], uj);
             }
         }
-        out
     }
 
     /// The levels after each step (Np · nt) simulated from the inputs of `x`.
@@ -572,7 +589,18 @@ impl StagewiseInstance {
     }
 
     pub fn objective_parts(&self, s: &StagewiseStructure, x: &[f64]) -> ObjectiveParts {
-        let u = self.inputs(s, x);
+        self.objective_parts_in(s, x, &mut Evaluation::default())
+    }
+
+    /// [`Self::objective_parts`], the inputs and their increments in `scratch`.
+    fn objective_parts_in(
+        &self,
+        s: &StagewiseStructure,
+        x: &[f64],
+        scratch: &mut Evaluation,
+    ) -> ObjectiveParts {
+        self.mapped_into(s, x, &s.s_terms, &self.offset, &mut scratch.u);
+        let u = &scratch.u;
         let mut parts = ObjectiveParts::default();
         for j in 0..s.horizon {
             for p in &s.pumps {
@@ -585,8 +613,9 @@ impl StagewiseInstance {
                 parts.safety += s.weights.safety * e * e;
             }
         }
-        let du = self.increments(s, x);
-        parts.smoothness = s.weights.smoothness * linalg::dot(&du, &du);
+        self.mapped_into(s, x, &s.d_terms, &self.offset_delta, &mut scratch.du);
+        let du = &scratch.du;
+        parts.smoothness = s.weights.smoothness * linalg::dot(du, du);
         for &xi in &x[s.slack_col(0, 0, 0)..] {
             parts.slack += s.slack.linear * xi + s.slack.quadratic * xi * xi;
         }
@@ -594,12 +623,27 @@ impl StagewiseInstance {
     }
 
     pub fn gradient(&self, s: &StagewiseStructure, x: &[f64]) -> Vec<f64> {
+        let mut g = Vec::new();
+        self.gradient_into(s, x, &mut Evaluation::default(), &mut g);
+        g
+    }
+
+    /// [`Self::gradient`] into `g`, its inputs, increments and their gradient in `scratch`.
+    fn gradient_into(
+        &self,
+        s: &StagewiseStructure,
+        x: &[f64],
+        scratch: &mut Evaluation,
+        g: &mut Vec<f64>,
+    ) {
         let nu = s.n_inputs;
-        let u = self.inputs(s, x);
-        let mut du = self.increments(s, x);
+        self.mapped_into(s, x, &s.s_terms, &self.offset, &mut scratch.u);
+        self.mapped_into(s, x, &s.d_terms, &self.offset_delta, &mut scratch.du);
+        let (u, du, gu) = (&scratch.u, &mut scratch.du, &mut scratch.gu);
         du.iter_mut().for_each(|v| *v *= 2.0 * s.weights.smoothness);
         // ∂f/∂u_j (economic part), then both pulled back onto b through S and D.
-        let mut gu = vec![0.0; s.horizon * nu];
+        gu.clear();
+        gu.resize(s.horizon * nu, 0.0);
         for j in 0..s.horizon {
             for p in &s.pumps {
                 let q = u[j * nu + p.input];
@@ -607,7 +651,8 @@ impl StagewiseInstance {
                     self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).d1;
             }
         }
-        let mut g = vec![0.0; s.n_x];
+        g.clear();
+        g.resize(s.n_x, 0.0);
         for j in 0..s.horizon {
             for &(i, c) in &s.s_terms[j] {
                 linalg::axpy(c, &gu[j * nu..(j + 1) * nu], &mut g[i * nu..(i + 1) * nu]);
@@ -623,7 +668,6 @@ impl StagewiseInstance {
         for c in s.slack_col(0, 0, 0)..s.n_x {
             g[c] = s.slack.linear + 2.0 * s.slack.quadratic * x[c];
         }
-        g
     }
 
     /// The QP Hessian's upper triangle at `x` on the structure's pattern (see the module doc
@@ -643,7 +687,8 @@ impl StagewiseInstance {
         ws: &mut StagewiseWorkspace,
     ) {
         let (nu, nb) = (s.n_inputs, s.n_blocks);
-        let u = self.inputs(s, x);
+        self.mapped_into(s, x, &s.s_terms, &self.offset, &mut ws.evaluation.u);
+        let u = &ws.evaluation.u;
         // Column k of actuator a starts at p_colptr[k·nu + a].
         let write = |values: &mut [f64], m: &Mat, a: usize, pattern: &[Vec<usize>]| {
             for (k, rows) in pattern.iter().enumerate() {
@@ -653,16 +698,16 @@ impl StagewiseInstance {
                 }
             }
         };
-        let mut base = s.smoothness_block.clone();
+        let (base, negative) = (&mut ws.base, &mut ws.negative);
+        base.clone_from(&s.smoothness_block);
         for i in 0..nb {
             base[(i, i)] += regularization;
         }
         for a in (0..nu).filter(|&a| s.pump_of_input[a].is_none()) {
-            write(&mut ws.p_values, &base, a, &s.other_pattern);
+            write(&mut ws.p_values, base, a, &s.other_pattern);
         }
-        let mut negative = Mat::zeros(nb, nb);
         for p in &s.pumps {
-            ws.block.clone_from(&base);
+            ws.block.clone_from(base);
             negative.as_mut_slice().fill(0.0);
             let mut any_negative = false;
             for j in 0..s.horizon {
@@ -687,18 +732,18 @@ impl StagewiseInstance {
                     add_outer(&mut ws.block, positive, &s.s_terms[j]);
                 }
                 if concave != 0.0 {
-                    add_outer(&mut negative, concave, &s.s_terms[j]);
+                    add_outer(negative, concave, &s.s_terms[j]);
                 }
             }
             if any_negative && barrier.is_some() && ws.exact_curvature {
                 linalg::axpy(1.0, negative.as_slice(), ws.block.as_mut_slice());
             } else if any_negative && barrier.is_some() {
                 let (trial, work) = (&mut ws.scratch.0, &mut ws.scratch.1);
-                keep_half_of_the_curvature(&mut ws.block, &negative, trial, work);
+                keep_half_of_the_curvature(&mut ws.block, negative, trial, work);
             } else if any_negative {
                 // The search starts from θ = 1 here, its common answer on Barcelona.
                 ws.convexification.fraction_guess = 0;
-                add_negative_curvature(&mut ws.block, &negative, &mut ws.convexification);
+                add_negative_curvature(&mut ws.block, negative, &mut ws.convexification);
             }
             write(&mut ws.p_values, &ws.block, p.input, &s.pump_pattern);
         }
@@ -747,8 +792,16 @@ impl SqpProblem for StagewiseSqp<'_> {
     fn objective_parts(&self, x: &[f64]) -> ObjectiveParts {
         self.inst.objective_parts(self.s, x)
     }
+    fn evaluate_objective(&mut self, x: &[f64]) -> f64 {
+        let evaluation = &mut self.ws.evaluation;
+        self.inst.objective_parts_in(self.s, x, evaluation).total()
+    }
     fn gradient(&self, x: &[f64]) -> Vec<f64> {
         self.inst.gradient(self.s, x)
+    }
+    fn gradient_into(&mut self, x: &[f64], out: &mut Vec<f64>) {
+        self.inst
+            .gradient_into(self.s, x, &mut self.ws.evaluation, out);
     }
     fn extrapolates(&self) -> bool {
         true
@@ -781,22 +834,23 @@ impl SqpProblem for StagewiseSqp<'_> {
 }
 
 impl BarrierProblem for StagewiseSqp<'_> {
-    fn hessian(&mut self, x: &[f64], settings: &SqpSettings, barrier: &[f64]) -> Vec<f64> {
+    fn hessian(&mut self, x: &[f64], settings: &SqpSettings, barrier: &[f64], out: &mut Vec<f64>) {
         let reg = settings.hessian_regularization;
         self.inst
             .fill_hessian(self.s, x, reg, Some(barrier), self.ws);
-        self.ws.p_values.clone()
+        out.clone_from(&self.ws.p_values);
     }
     fn exact_hessian(
         &mut self,
         x: &[f64],
         settings: &SqpSettings,
         barrier: &[f64],
-    ) -> Option<Vec<f64>> {
+        out: &mut Vec<f64>,
+    ) -> bool {
         self.ws.exact_curvature = true;
-        let hessian = self.hessian(x, settings, barrier);
+        self.hessian(x, settings, barrier, out);
         self.ws.exact_curvature = false;
-        Some(hessian)
+        true
     }
     fn condensed_rows(&self) -> &[bool] {
         &self.s.pump_bound

@@ -1,7 +1,8 @@
 //! The active-set QP solver keeps its storage from one QP to the next: once it has met a QP's
 //! sizes, solving allocates only the outcome it hands back. (The closed loop runs hundreds of
 //! these QPs per second; with a start on a helper thread, glibc's allocator made each start a
-//! third slower when every run allocated afresh.)
+//! third slower when every run allocated afresh.) The interior point's iterations allocate
+//! nothing: its objective, gradient, Hessian and Newton solves keep their storage.
 
 mod common;
 
@@ -10,8 +11,10 @@ use std::cell::Cell;
 
 use wdsmpc::linalg::Mat;
 use wdsmpc::solver::active_set::ActiveSetQp;
+use wdsmpc::solver::interior_point;
 use wdsmpc::solver::qp::QpSolver;
-use wdsmpc::solver::{QpBackend, QpFormulation, QpSettings};
+use wdsmpc::solver::{KktForm, QpBackend, QpFormulation, QpSettings, SqpSettings, StartPoint};
+use wdsmpc::stagewise::StagewiseSqp;
 use wdsmpc::{Problem, Strategy};
 
 /// The system allocator, counting the allocations of the thread that asked for it.
@@ -120,6 +123,64 @@ fn a_qp_solved_again_allocates_only_its_outcome() {
         assert!(
             n <= OUTCOME_ALLOCATIONS,
             "{strategy:?}, primal method: {n} allocations"
+        );
+    }
+}
+
+/// Two runs of the interior point from the same start on the stage-wise OCP of a generated
+/// network, one stopped after 4 iterations and one after 16, allocate alike: the 12 iterations
+/// between allocate nothing. Both Newton systems (the full one refines its solves).
+#[test]
+fn interior_point_iterations_allocate_nothing() {
+    let problem = common::generated_problem(8, 1);
+    for (strategy, form) in [
+        (Strategy::None, KktForm::Full),
+        (Strategy::Idib, KktForm::Reduced),
+    ] {
+        let mut controller = problem.controller.clone();
+        controller.solver.qp.formulation = QpFormulation::Stagewise;
+        controller.solver.kkt_system = form;
+        let sample = problem.scenario.sample_time_h;
+        let mpc = wdsmpc::mpc::Mpc::new(&problem.network, sample, &controller, strategy).unwrap();
+        let scenario = &problem.scenario;
+        let data = mpc
+            .data_at(
+                scenario,
+                0,
+                &scenario.initial_levels_m,
+                &scenario.input_prev_m3h,
+            )
+            .unwrap();
+        let s = mpc.stagewise().expect("stage-wise form");
+        let inst = s.instance(data.clone());
+        let v_hold: Vec<f64> = (0..s.horizon).flat_map(|_| data.v_prev.clone()).collect();
+        let x0 = inst.point_of(s, &s.map.reduce(&v_hold, &data.v_prev));
+        let mut ws = s.qp_solver(&controller.solver.qp);
+        let mut run = |cap: usize| {
+            let settings = SqpSettings {
+                interior_point_max_iterations: cap,
+                ..controller.solver.clone()
+            };
+            let mut problem = StagewiseSqp {
+                s,
+                inst: &inst,
+                ws: &mut ws,
+            };
+            allocations(|| {
+                interior_point::solve_resumable(&mut problem, &x0, StartPoint::Hold, &settings)
+            })
+        };
+        // The first run makes the Newton system and its analysis.
+        run(4);
+        let (short, (short_result, _)) = run(4);
+        let (long, (long_result, unfinished)) = run(16);
+        let tag = format!("{strategy} {form:?}");
+        assert_eq!(short_result.info.iterations, 4, "{tag}");
+        assert_eq!(long_result.info.iterations, 16, "{tag}: converged early");
+        assert!(unfinished.is_some(), "{tag}");
+        assert_eq!(
+            long, short,
+            "{tag}: allocations after 16 iterations against 4"
         );
     }
 }

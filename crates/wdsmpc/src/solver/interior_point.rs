@@ -108,16 +108,18 @@ const MULTIPLIER_SPREAD: f64 = 1e10;
 pub trait BarrierProblem: SqpProblem {
     /// The upper triangle of the convexified Hessian at `x` on the pattern of [`Self::kkt`],
     /// with the barrier terms `Σ_r w_r a_r a_rᵀ` of the [`Self::condensed_rows`] added
-    /// (`barrier[r] = y_r / s_r`).
-    fn hessian(&mut self, x: &[f64], settings: &SqpSettings, barrier: &[f64]) -> Vec<f64>;
-    /// The same Hessian without convexification, where the problem has one to offer.
+    /// (`barrier[r] = y_r / s_r`), into `out`.
+    fn hessian(&mut self, x: &[f64], settings: &SqpSettings, barrier: &[f64], out: &mut Vec<f64>);
+    /// The same Hessian without convexification into `out`, where the problem has one to
+    /// offer (`false` where not).
     fn exact_hessian(
         &mut self,
         _x: &[f64],
         _settings: &SqpSettings,
         _barrier: &[f64],
-    ) -> Option<Vec<f64>> {
-        None
+        _out: &mut Vec<f64>,
+    ) -> bool {
+        false
     }
     /// The rows whose barrier term the Hessian carries; they are left out of the KKT system
     /// and their step recovered from `dx`.
@@ -293,9 +295,10 @@ fn run<P: BarrierProblem>(
     let (mut aim, mut other_aim, mut trial_y) = (Vec::new(), Vec::new(), Vec::new());
     let (mut x_try, mut s_try, mut x_far, mut s_far) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut g, mut hessian) = (Vec::new(), Vec::new());
     loop {
         // The SQP's stop test at the iterate, with `y` as the multipliers, and the duality gap.
-        let g = p.gradient(&it.x);
+        p.gradient_into(&it.x, &mut g);
         rows.mul_into(&it.x, &mut ax);
         a.tmul_into(&it.y, &mut dual);
         residual.clear();
@@ -347,16 +350,16 @@ fn run<P: BarrierProblem>(
         let mut exact_taken = false;
         if near_end {
             let exact_pays = p.kkt(settings).exact_curvature_pays();
-            if settings.exact_curvature.resolve(exact_pays) {
-                if let Some(exact) = p.exact_hessian(&it.x, settings, &weight) {
-                    let kkt_system = p.kkt(settings);
-                    exact_taken =
-                        kkt_system.factor(&exact, &terms).is_ok() && kkt_system.inertia_is_right();
-                }
+            if settings.exact_curvature.resolve(exact_pays)
+                && p.exact_hessian(&it.x, settings, &weight, &mut hessian)
+            {
+                let kkt_system = p.kkt(settings);
+                exact_taken =
+                    kkt_system.factor(&hessian, &terms).is_ok() && kkt_system.inertia_is_right();
             }
         }
         if !exact_taken {
-            let hessian = p.hessian(&it.x, settings, &weight);
+            p.hessian(&it.x, settings, &weight, &mut hessian);
             if p.kkt(settings).factor(&hessian, &terms).is_err() {
                 status = SqpStatus::QpFailed;
                 info.message = Some("interior-point KKT factorisation failed".into());
@@ -472,8 +475,8 @@ fn run<P: BarrierProblem>(
             f - target * log_s + merit_weight * scale * violation
         };
         // The merit at a trial point, with the objective and `Σ ln s_r` there.
-        let merit = |x: &[f64], s: &[f64], scale: f64| {
-            let (f, log_s) = (p.objective(x), log_sum(&s[n_eq..]));
+        let mut merit = |x: &[f64], s: &[f64], scale: f64| {
+            let (f, log_s) = (p.evaluate_objective(x), log_sum(&s[n_eq..]));
             (merit_at(f, log_s, scale), f, log_s)
         };
         let phi0 = merit_at(objective, log_slacks, 1.0);
@@ -759,21 +762,47 @@ fn gap_allowed(objective: f64, tolerance: f64) -> f64 {
 /// `Σ ln v` over positive `v`, with one logarithm per 64 entries: the mantissas (in [1, 2))
 /// are multiplied and the binary exponents summed. As exact as the plain sum to rounding; the
 /// plain sum where an entry is not a positive normal number (its `−∞` or NaN included).
+///
+/// The check and the exponents take one pass of integer operations; then four chunks are
+/// multiplied side by side, each in its own order, so that their products do not wait on one
+/// another, and the logarithms are added chunk by chunk, in order: the same sum as one chunk
+/// after the other, to the bit, in less than half the time (20 000 entries: 42 µs against 86).
 fn log_sum(v: &[f64]) -> f64 {
-    const EXPONENT_MASK: u64 = 0x7ff << 52;
+    const CHUNK: usize = 64;
+    const SIDE_BY_SIDE: usize = 4;
+    const MANTISSA_MASK: u64 = (1 << 52) - 1;
     const ONE: u64 = 1023 << 52;
+    // The smallest positive normal number's bits, and the span up to the largest finite one.
+    const LOWEST_NORMAL: u64 = 1 << 52;
+    const NORMAL_SPAN: u64 = (0x7ff << 52) - LOWEST_NORMAL;
+    // Every entry a positive normal number, and the binary exponents summed (a pass of integer
+    // operations alone).
+    let mut normal = true;
     let mut exponents: i64 = 0;
+    for &x in v {
+        let bits = x.to_bits();
+        normal &= bits.wrapping_sub(LOWEST_NORMAL) < NORMAL_SPAN;
+        exponents += (bits >> 52) as i64 - 1023;
+    }
+    if !normal {
+        return v.iter().map(|x| x.ln()).sum();
+    }
+    let mantissa = |x: f64| f64::from_bits((x.to_bits() & MANTISSA_MASK) | ONE);
     let mut logs = 0.0;
-    for chunk in v.chunks(64) {
-        let mut product = 1.0;
-        for &x in chunk {
-            if !(x.is_normal() && x > 0.0) {
-                return v.iter().map(|x| x.ln()).sum();
+    let mut groups = v.chunks_exact(CHUNK * SIDE_BY_SIDE);
+    for group in &mut groups {
+        let mut products = [1.0; SIDE_BY_SIDE];
+        for i in 0..CHUNK {
+            for (k, product) in products.iter_mut().enumerate() {
+                *product *= mantissa(group[k * CHUNK + i]);
             }
-            let bits = x.to_bits();
-            exponents += ((bits & EXPONENT_MASK) >> 52) as i64 - 1023;
-            product *= f64::from_bits((bits & !EXPONENT_MASK) | ONE);
         }
+        for product in products {
+            logs += product.ln();
+        }
+    }
+    for chunk in groups.remainder().chunks(CHUNK) {
+        let product = chunk.iter().fold(1.0, |p, &x| p * mantissa(x));
         logs += product.ln();
     }
     logs + exponents as f64 * std::f64::consts::LN_2
@@ -840,9 +869,9 @@ mod tests {
     }
 
     impl BarrierProblem for HandProblem {
-        fn hessian(&mut self, _: &[f64], _: &SqpSettings, barrier: &[f64]) -> Vec<f64> {
+        fn hessian(&mut self, _: &[f64], _: &SqpSettings, barrier: &[f64], out: &mut Vec<f64>) {
             let carried = if self.condensed[1] { barrier[1] } else { 0.0 };
-            vec![2.0 + carried, 2.0]
+            *out = vec![2.0 + carried, 2.0];
         }
         fn condensed_rows(&self) -> &[bool] {
             &self.condensed
@@ -952,7 +981,41 @@ mod tests {
             "{} vs {plain}",
             log_sum(&v)
         );
+        // The same, to the bit, as the chunks one after the other, at every length around
+        // the groups of four chunks.
+        let one_chunk_after_another = |v: &[f64]| {
+            let (mut logs, mut exponents) = (0.0, 0i64);
+            for chunk in v.chunks(64) {
+                let mut product = 1.0;
+                for &x in chunk {
+                    let bits = x.to_bits();
+                    exponents += ((bits >> 52) & 0x7ff) as i64 - 1023;
+                    product *= f64::from_bits((bits & !(0x7ff << 52)) | (1023 << 52));
+                }
+                logs += product.ln();
+            }
+            logs + exponents as f64 * std::f64::consts::LN_2
+        };
+        let long: Vec<f64> = (0..1300)
+            .map(|i| 10f64.powf(-20.0 + (i as f64 * 0.731) % 40.0))
+            .collect();
+        for len in [
+            0, 1, 63, 64, 65, 255, 256, 257, 511, 512, 700, 1023, 1024, 1300,
+        ] {
+            let v = &long[..len];
+            assert_eq!(
+                log_sum(v).to_bits(),
+                one_chunk_after_another(v).to_bits(),
+                "length {len}"
+            );
+        }
         assert_eq!(log_sum(&[]), 0.0);
+        // A zero or a negative entry anywhere, also in a group of four chunks.
+        let mut with_zero = long.clone();
+        with_zero[300] = 0.0;
+        assert_eq!(log_sum(&with_zero), f64::NEG_INFINITY);
+        with_zero[300] = -1.0;
+        assert!(log_sum(&with_zero).is_nan());
         // Not a positive normal number: the plain sum (−∞ at a zero, NaN below).
         assert_eq!(log_sum(&[1.0, 0.0]), f64::NEG_INFINITY);
         assert!(log_sum(&[1.0, -1.0]).is_nan());

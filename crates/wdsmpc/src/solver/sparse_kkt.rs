@@ -20,7 +20,7 @@
 use super::ldl::{PivotRegularisation, SupernodalLdl};
 use super::ordering::{Ordering, StagedOrdering};
 use super::qp::{Constraints, RowMajor};
-use super::working_set::upper_symmetric_mul;
+use super::working_set::upper_symmetric_mul_into;
 use crate::linalg;
 
 /// The static regularisation of the factorisation, removed by iterative refinement.
@@ -87,6 +87,9 @@ pub struct SparseKkt {
     /// The stages of the variables and the shared choice of ordering, where the system is over
     /// a horizon ([`Self::over_stages`]).
     staged: Option<StagedOrdering>,
+    /// The refinement's residual and `P x`, kept from solve to solve.
+    residual: Vec<f64>,
+    px: Vec<f64>,
 }
 
 impl SparseKkt {
@@ -151,6 +154,8 @@ impl SparseKkt {
             factor: None,
             refinement,
             staged: None,
+            residual: Vec::new(),
+            px: Vec::new(),
         }
     }
 
@@ -247,8 +252,21 @@ impl SparseKkt {
         sol.extend_from_slice(rhs);
         factor.solve(sol);
         let rhs_norm = linalg::norm_inf(rhs).max(1.0);
+        let (mut residual, mut px) = (
+            std::mem::take(&mut self.residual),
+            std::mem::take(&mut self.px),
+        );
         for _ in 0..self.refinement.max_steps {
-            let mut residual = self.exact_residual(rhs, sol);
+            let p = (&self.p_colptr[..], &self.p_rowval[..], &self.p_values[..]);
+            kkt_residual_into(
+                p,
+                &self.a_rows,
+                &self.terms,
+                rhs,
+                sol,
+                &mut residual,
+                &mut px,
+            );
             if linalg::norm_inf(&residual) <= self.refinement.tolerance * rhs_norm {
                 break;
             }
@@ -256,6 +274,7 @@ impl SparseKkt {
             factor.solve(&mut residual);
             sol.iter_mut().zip(&residual).for_each(|(s, d)| *s += d);
         }
+        (self.residual, self.px) = (residual, px);
         linalg::all_finite(sol)
     }
 
@@ -265,12 +284,6 @@ impl SparseKkt {
         self.factor
             .as_ref()
             .is_some_and(|f| f.is_factored() && f.regularised() == 0)
-    }
-
-    /// `rhs − K [x; y]` with `K` the system without the regularisation.
-    fn exact_residual(&self, rhs: &[f64], sol: &[f64]) -> Vec<f64> {
-        let p = (&self.p_colptr[..], &self.p_rowval[..], &self.p_values[..]);
-        kkt_residual(p, &self.a_rows, &self.terms, rhs, sol)
     }
 
     /// Numeric factorisation of the current values; the symbolic one at the first call.
@@ -306,11 +319,30 @@ pub fn kkt_residual(
     rhs: &[f64],
     sol: &[f64],
 ) -> Vec<f64> {
+    let (mut out, mut px) = (Vec::new(), Vec::new());
+    kkt_residual_into(p, a_rows, terms, rhs, sol, &mut out, &mut px);
+    out
+}
+
+/// [`kkt_residual`] into `out`, with `P x` in `px` (the storage of both kept).
+fn kkt_residual_into(
+    p: (&[usize], &[usize], &[f64]),
+    a_rows: &RowMajor,
+    terms: &[RowTerm],
+    rhs: &[f64],
+    sol: &[f64],
+    out: &mut Vec<f64>,
+    px: &mut Vec<f64>,
+) {
     let n = p.0.len() - 1;
     let (x, y) = sol.split_at(n);
-    let mut out = rhs.to_vec();
-    let px = upper_symmetric_mul(p.0, p.1, p.2, x);
-    out[..n].iter_mut().zip(&px).for_each(|(o, v)| *o -= v);
+    out.clear();
+    out.extend_from_slice(rhs);
+    upper_symmetric_mul_into(p.0, p.1, p.2, x, px);
+    out[..n]
+        .iter_mut()
+        .zip(px.iter())
+        .for_each(|(o, v)| *o -= v);
     let rows = terms.iter().zip(y).zip(a_rows.start.windows(2));
     for (r, ((t, &y_r), range)) in rows.enumerate() {
         if t.coupled {
@@ -324,7 +356,6 @@ pub fn kkt_residual(
         }
         out[n + r] += t.diagonal * y_r;
     }
-    out
 }
 
 #[cfg(test)]

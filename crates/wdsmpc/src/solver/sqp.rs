@@ -31,6 +31,11 @@ pub trait SqpProblem {
     fn objective(&self, x: &[f64]) -> f64 {
         self.objective_parts(x).total()
     }
+    /// [`Self::objective`], with the storage the problem keeps for it (the interior point
+    /// evaluates it at every trial point).
+    fn evaluate_objective(&mut self, x: &[f64]) -> f64 {
+        self.objective(x)
+    }
     fn gradient(&self, x: &[f64]) -> Vec<f64>;
     /// [`Self::gradient`] into `out` (a problem may keep what it needs for it).
     fn gradient_into(&mut self, x: &[f64], out: &mut Vec<f64>) {

@@ -250,7 +250,21 @@ pub fn upper_symmetric_mul(
     values: &[f64],
     x: &[f64],
 ) -> Vec<f64> {
-    let mut out = vec![0.0; x.len()];
+    let mut out = Vec::new();
+    upper_symmetric_mul_into(colptr, rowval, values, x, &mut out);
+    out
+}
+
+/// [`upper_symmetric_mul`] into `out` (its storage kept).
+pub fn upper_symmetric_mul_into(
+    colptr: &[usize],
+    rowval: &[usize],
+    values: &[f64],
+    x: &[f64],
+    out: &mut Vec<f64>,
+) {
+    out.clear();
+    out.resize(x.len(), 0.0);
     for c in 0..colptr.len() - 1 {
         for k in colptr[c]..colptr[c + 1] {
             let (r, v) = (rowval[k], values[k]);
@@ -260,7 +274,6 @@ pub fn upper_symmetric_mul(
             }
         }
     }
-    out
 }
 
 #[cfg(test)]
