@@ -523,9 +523,10 @@ pub fn cheapest_ordering(
         (1.0 - ordering::WINDOWS_MUST_SAVE) * Symbolic::operations_of(colptr, rowval, &amd);
     let mut best = (Ordering::Amd, to_beat, amd);
     let n_stages = stages.iter().max().map_or(0, |s| s + 1);
+    let staged = ordering::StagedPattern::new(colptr, rowval, stages)?;
     for windows in ordering::window_counts(n_stages) {
         // A candidate that cannot be ordered is passed over: AMD's ordering stands.
-        let Ok(perm) = ordering::windowed(colptr, rowval, stages, windows) else {
+        let Ok(perm) = staged.windowed(windows) else {
             continue;
         };
         let operations = Symbolic::operations_of(colptr, rowval, &perm);

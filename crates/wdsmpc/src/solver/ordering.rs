@@ -124,42 +124,70 @@ pub fn windowed(
     stages: &[usize],
     windows: usize,
 ) -> Result<Vec<usize>, FactorisationFailed> {
-    let n = colptr.len() - 1;
-    if stages.len() != n || windows == 0 {
-        return Err(FactorisationFailed);
-    }
-    let n_stages = stages.iter().max().map_or(0, |s| s + 1);
-    let length = n_stages.div_ceil(windows).max(1);
-    let window: Vec<usize> = stages.iter().map(|s| s / length).collect();
-    let neighbours = Neighbours::of(colptr, rowval);
-    let separator: Vec<bool> = (0..n)
-        .map(|c| {
-            neighbours
-                .of_column(c)
-                .iter()
-                .any(|&d| window[d] > window[c])
+    StagedPattern::new(colptr, rowval, stages)?.windowed(windows)
+}
+
+/// A pattern with the stage of each column, ready to be ordered in windows of any count (its
+/// neighbour lists made once).
+pub struct StagedPattern<'a> {
+    stages: &'a [usize],
+    n_stages: usize,
+    neighbours: Neighbours,
+}
+
+impl<'a> StagedPattern<'a> {
+    /// The symmetric pattern whose upper triangle is `(colptr, rowval)`, column `c` at stage
+    /// `stages[c]`.
+    pub fn new(
+        colptr: &[usize],
+        rowval: &[usize],
+        stages: &'a [usize],
+    ) -> Result<Self, FactorisationFailed> {
+        if stages.len() != colptr.len() - 1 {
+            return Err(FactorisationFailed);
+        }
+        Ok(StagedPattern {
+            stages,
+            n_stages: stages.iter().max().map_or(0, |s| s + 1),
+            neighbours: Neighbours::of(colptr, rowval),
         })
-        .collect();
-    // Every column once, window by window: the interiors, then the separators.
-    let mut by_window: Vec<Vec<usize>> = vec![Vec::new(); windows];
-    for c in 0..n {
-        by_window[window[c]].push(c);
     }
-    let mut perm = Vec::with_capacity(n);
-    let mut local = vec![NONE; n];
-    for columns in &by_window {
-        let interior: Vec<usize> = columns.iter().copied().filter(|&c| !separator[c]).collect();
-        perm.extend(interior_order(
-            &interior,
-            &separator,
-            &neighbours,
-            &mut local,
-        )?);
+
+    /// [`windowed`] with `windows` windows.
+    pub fn windowed(&self, windows: usize) -> Result<Vec<usize>, FactorisationFailed> {
+        if windows == 0 {
+            return Err(FactorisationFailed);
+        }
+        let (stages, neighbours) = (self.stages, &self.neighbours);
+        let n = stages.len();
+        let length = self.n_stages.div_ceil(windows).max(1);
+        let window: Vec<usize> = stages.iter().map(|s| s / length).collect();
+        let separator: Vec<bool> = (0..n)
+            .map(|c| {
+                neighbours
+                    .of_column(c)
+                    .iter()
+                    .any(|&d| window[d] > window[c])
+            })
+            .collect();
+        // Every column once, window by window: the interiors, then the separators.
+        let mut by_window: Vec<Vec<usize>> = vec![Vec::new(); windows];
+        for c in 0..n {
+            by_window[window[c]].push(c);
+        }
+        let mut perm = Vec::with_capacity(n);
+        let mut local = vec![NONE; n];
+        for columns in &by_window {
+            let interior: Vec<usize> = columns.iter().copied().filter(|&c| !separator[c]).collect();
+            perm.extend(interior_order(
+                &interior, &separator, neighbours, &mut local,
+            )?);
+        }
+        for columns in &by_window {
+            perm.extend(columns.iter().copied().filter(|&c| separator[c]));
+        }
+        Ok(perm)
     }
-    for columns in &by_window {
-        perm.extend(columns.iter().copied().filter(|&c| separator[c]));
-    }
-    Ok(perm)
 }
 
 /// Whether `perm` holds each of `0..n` once.
