@@ -142,15 +142,7 @@ fn interior_point_iterations_allocate_nothing() {
         controller.solver.kkt_system = form;
         let sample = problem.scenario.sample_time_h;
         let mpc = wdsmpc::mpc::Mpc::new(&problem.network, sample, &controller, strategy).unwrap();
-        let scenario = &problem.scenario;
-        let data = mpc
-            .data_at(
-                scenario,
-                0,
-                &scenario.initial_levels_m,
-                &scenario.input_prev_m3h,
-            )
-            .unwrap();
+        let data = common::first_data(&problem, &mpc);
         let s = mpc.stagewise().expect("stage-wise form");
         let inst = s.instance(data.clone());
         let v_hold: Vec<f64> = (0..s.horizon).flat_map(|_| data.v_prev.clone()).collect();

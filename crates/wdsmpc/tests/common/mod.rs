@@ -83,17 +83,21 @@ pub fn step_qp(
     (h, h_diag, q, b)
 }
 
+/// The OCP data of `mpc` at step 0, from the scenario's initial levels and previous input.
+pub fn first_data(problem: &Problem, mpc: &Mpc) -> OcpData {
+    let scenario = &problem.scenario;
+    mpc.data_at(
+        scenario,
+        0,
+        &scenario.initial_levels_m,
+        &scenario.input_prev_m3h,
+    )
+    .unwrap()
+}
+
 /// One step of `mpc` from the scenario's initial levels and previous input, at step 0.
 pub fn first_step(problem: &Problem, mpc: &mut Mpc) -> MpcStep {
-    let scenario = &problem.scenario;
-    let data = mpc
-        .data_at(
-            scenario,
-            0,
-            &scenario.initial_levels_m,
-            &scenario.input_prev_m3h,
-        )
-        .unwrap();
+    let data = first_data(problem, mpc);
     mpc.step(data)
 }
 
