@@ -462,6 +462,10 @@ impl Mpc {
                         again.info.sqp_fallbacks += starts.len();
                         attempts.push(again);
                     }
+                    // A start stopped at the cap is not continued once the step has its plan.
+                    for ws in workspaces.iter_mut() {
+                        ws.unfinished = None;
+                    }
                     best_of(attempts, elapsed())
                 } else {
                     best_of(solve_all(Attempt::Sqp, workspaces), elapsed())

@@ -520,8 +520,18 @@ impl StagewiseInstance {
     /// The inputs over the horizon (Np · nu, step-major) of the variables `x`.
     pub fn inputs(&self, s: &StagewiseStructure, x: &[f64]) -> Vec<f64> {
         let mut out = Vec::new();
-        self.mapped_into(s, x, &s.s_terms, &self.offset, &mut out);
+        self.inputs_into(s, x, &mut out);
         out
+    }
+
+    /// [`Self::inputs`] into `out` (its storage kept).
+    fn inputs_into(&self, s: &StagewiseStructure, x: &[f64], out: &mut Vec<f64>) {
+        self.mapped_into(s, x, &s.s_terms, &self.offset, out);
+    }
+
+    /// The input increments `u_j − u_{j−1}` (Np · nu) into `out` (its storage kept).
+    fn increments_into(&self, s: &StagewiseStructure, x: &[f64], out: &mut Vec<f64>) {
+        self.mapped_into(s, x, &s.d_terms, &self.offset_delta, out);
     }
 
     /// `out = offset + Σ_i terms[j][i] x_i` per step `j` (Np · nu): the inputs or their
@@ -599,7 +609,7 @@ impl StagewiseInstance {
         x: &[f64],
         scratch: &mut Evaluation,
     ) -> ObjectiveParts {
-        self.mapped_into(s, x, &s.s_terms, &self.offset, &mut scratch.u);
+        self.inputs_into(s, x, &mut scratch.u);
         let u = &scratch.u;
         let mut parts = ObjectiveParts::default();
         for j in 0..s.horizon {
@@ -613,7 +623,7 @@ impl StagewiseInstance {
                 parts.safety += s.weights.safety * e * e;
             }
         }
-        self.mapped_into(s, x, &s.d_terms, &self.offset_delta, &mut scratch.du);
+        self.increments_into(s, x, &mut scratch.du);
         let du = &scratch.du;
         parts.smoothness = s.weights.smoothness * linalg::dot(du, du);
         for &xi in &x[s.slack_col(0, 0, 0)..] {
@@ -637,8 +647,8 @@ impl StagewiseInstance {
         g: &mut Vec<f64>,
     ) {
         let nu = s.n_inputs;
-        self.mapped_into(s, x, &s.s_terms, &self.offset, &mut scratch.u);
-        self.mapped_into(s, x, &s.d_terms, &self.offset_delta, &mut scratch.du);
+        self.inputs_into(s, x, &mut scratch.u);
+        self.increments_into(s, x, &mut scratch.du);
         let (u, du, gu) = (&scratch.u, &mut scratch.du, &mut scratch.gu);
         du.iter_mut().for_each(|v| *v *= 2.0 * s.weights.smoothness);
         // ∂f/∂u_j (economic part), then both pulled back onto b through S and D.
@@ -687,7 +697,7 @@ impl StagewiseInstance {
         ws: &mut StagewiseWorkspace,
     ) {
         let (nu, nb) = (s.n_inputs, s.n_blocks);
-        self.mapped_into(s, x, &s.s_terms, &self.offset, &mut ws.evaluation.u);
+        self.inputs_into(s, x, &mut ws.evaluation.u);
         let u = &ws.evaluation.u;
         // Column k of actuator a starts at p_colptr[k·nu + a].
         let write = |values: &mut [f64], m: &Mat, a: usize, pattern: &[Vec<usize>]| {
