@@ -557,11 +557,12 @@ fn run<P: BarrierProblem>(
         info.message = Some("non-finite iterate".into());
     }
     info.solve_time_s = clock.elapsed().as_secs_f64();
+    // The result takes `x` and `y`; the slacks are needed only to go on.
     let unfinished = (status == SqpStatus::MaxIterations).then(|| Unfinished {
         start,
         it: Iterate {
             x: it.x.clone(),
-            s: it.s.clone(),
+            s: std::mem::take(&mut it.s),
             y: it.y.clone(),
         },
         objective,
