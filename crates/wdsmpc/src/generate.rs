@@ -23,8 +23,8 @@
 //!
 //! # Sizing (the invariant)
 //!
-//! Each node's *peak throughput* `R` is its own peak demand (`base × max pattern × max day
-//! multiplier`) plus the peak throughput of its children in the tree. Its primary link's capacity
+//! Each node's *peak throughput* `R` is its own peak demand (`base × max pattern × 1.08`, the
+//! largest day multiplier that can be drawn) plus the peak throughput of its children in the tree. Its primary link's capacity
 //! is `R` times a margin in [1.5, 2.2], every flow bound starts at 0, and extra links carry
 //! 30–80 % of their target's `R`. So at every step of the scenario the *steady policy* (every
 //! primary link carries exactly what its subtree draws at that step, extra links are shut) meets
@@ -36,8 +36,11 @@
 //!
 //! # Determinism
 //!
-//! The only source of randomness is [`SplitMix64`] seeded with the seed; the same settings give
-//! the same configuration, bit for bit, on every platform.
+//! The only source of randomness is [`SplitMix64`] seeded with the seed (the day multipliers have
+//! a stream of their own, from the seed mixed with a constant); the same settings give the same
+//! configuration, bit for bit, on every platform. The network (tanks, links, curves, demands,
+//! patterns, tariff) does not depend on the horizon or the simulation's length: those set only
+//! how many day multipliers are drawn, and day `d`'s multiplier is the same for every length.
 
 use std::collections::BTreeMap;
 
@@ -374,6 +377,11 @@ struct Link {
     lift_m: f64,
 }
 
+/// The range of the day multipliers (day 0's is 1).
+const DAY_MULTIPLIER: (f64, f64) = (0.92, 1.08);
+/// Mixed into the seed for the day multipliers' own stream (any constant apart from 0 serves).
+const DAY_STREAM: u64 = 0x6461_795f_6d75_6c74;
+
 /// Generates the configuration of `settings`. Valid by construction (see the module doc); the
 /// caller may still run it through [`crate::Problem::try_from`], as `wdsmpc generate` does.
 pub fn generate(settings: &GenerateSettings) -> Result<ConfigSpec, GenerateError> {
@@ -400,17 +408,22 @@ pub fn generate(settings: &GenerateSettings) -> Result<ConfigSpec, GenerateError
         round_to(rng.range(0.21, 0.27), 4),
     ];
     let tariff: Vec<f64> = (0..per_day).map(|h| prices[tariff_level(h)]).collect();
+    // The day multipliers come from a stream of their own, and the network is sized for the
+    // largest multiplier that can be drawn: so the network does not depend on how many days the
+    // horizon and the simulation cover, and day d's multiplier is the same for every length.
     let days = (s.simulation_hours + s.horizon - 1).div_ceil(per_day);
+    let mut day_rng = SplitMix64::new(s.seed ^ DAY_STREAM);
     let day_multipliers: Vec<f64> = (0..days)
         .map(|d| {
+            let drawn = round_to(day_rng.range(DAY_MULTIPLIER.0, DAY_MULTIPLIER.1), 3);
             if d == 0 {
                 1.0
             } else {
-                round_to(rng.range(0.92, 1.08), 3)
+                drawn
             }
         })
         .collect();
-    let max_day = day_multipliers.iter().copied().fold(0.0, f64::max);
+    let max_day = DAY_MULTIPLIER.1;
 
     // The tree order: root tanks first, then the other tanks and the junctions shuffled.
     let (t, j) = (s.tanks, s.junctions);

@@ -131,6 +131,45 @@ fn the_same_seed_gives_the_same_file_and_another_seed_another() {
     assert_eq!(spec.to_toml(), a);
 }
 
+/// The horizon and the simulation's length set only how many day multipliers are drawn: the
+/// network, its patterns, tariff and initial state are the same, and so are the multipliers of
+/// the days that two lengths share. (The suite's horizon ratios compare one network.)
+#[test]
+fn the_network_does_not_depend_on_the_horizon_or_the_simulation_length() {
+    let base = GenerateSettings::barcelona(5);
+    let specs: Vec<ConfigSpec> = [(24, 72), (48, 72), (168, 72), (24, 12), (96, 240)]
+        .iter()
+        .map(|&(horizon, simulation_hours)| {
+            generate(&GenerateSettings {
+                horizon,
+                simulation_hours,
+                ..base.clone()
+            })
+            .unwrap()
+        })
+        .collect();
+    let network = |c: &ConfigSpec| serde_json::to_string(&c.network).unwrap();
+    let first = &specs[0];
+    for (k, c) in specs.iter().enumerate().skip(1) {
+        assert_eq!(network(c), network(first), "settings {k}: the network");
+        let (a, b) = (&c.scenario, &first.scenario);
+        assert_eq!(a.patterns, b.patterns, "settings {k}");
+        assert_eq!(a.tariff_eur_per_kwh, b.tariff_eur_per_kwh, "settings {k}");
+        assert_eq!(a.initial_levels_m, b.initial_levels_m, "settings {k}");
+        assert_eq!(a.input_prev_m3h, b.input_prev_m3h, "settings {k}");
+        let shared = a.day_multipliers.len().min(b.day_multipliers.len());
+        assert!(shared >= 1);
+        assert_eq!(
+            a.day_multipliers[..shared],
+            b.day_multipliers[..shared],
+            "settings {k}"
+        );
+    }
+    // The lengths do set the number of days: 72 + 168 - 1 hours span 10 days.
+    assert_eq!(specs[2].scenario.day_multipliers.len(), 10);
+    assert_eq!(specs[3].scenario.day_multipliers.len(), 2);
+}
+
 #[test]
 fn the_barcelona_preset_has_the_literature_counts() {
     let s = GenerateSettings::barcelona(1);

@@ -8,17 +8,50 @@ use wdsmpc::sim;
 use wdsmpc::solver::{KktForm, NlpMethod, QpFormulation, SqpSettings, Switch};
 use wdsmpc::{Problem, Strategy};
 
-/// Total cost, mean plan objective and SQP fallbacks of a closed loop of `steps` steps.
+/// Tank levels this close (m) count as the same state: the two methods' stop tests leave the
+/// loops that find the same minima 1e-4 m apart or less after 6 steps, those that do not 0.01 m
+/// or more.
+const SAME_LEVEL_M: f64 = 1e-3;
+
+/// A closed loop of `steps` stage-wise steps with the nonlinear method `method`: its total cost,
+/// the SQP fallbacks, and each step's tank levels at its start with its plan's objective.
+struct MethodLoop {
+    cost: f64,
+    fallbacks: usize,
+    steps: Vec<(Vec<f64>, f64)>,
+}
+
 fn closed_loop(
     problem: &Problem,
     strategy: Strategy,
     method: NlpMethod,
     steps: usize,
-) -> (f64, f64, usize) {
-    let (cost, objectives, fallbacks, _) =
-        closed_loop_with(problem, strategy, steps, |s| s.method = method);
-    let mean = objectives.iter().sum::<f64>() / steps as f64;
-    (cost, mean, fallbacks)
+) -> MethodLoop {
+    let mut problem = problem.clone();
+    problem.scenario.simulation_steps = steps;
+    let mut controller = problem.controller.clone();
+    controller.solver.qp.formulation = QpFormulation::Stagewise;
+    controller.solver.method = method;
+    let sample = problem.scenario.sample_time_h;
+    let mpc = Mpc::new(&problem.network, sample, &controller, strategy).unwrap();
+    let run = sim::run_closed_loop_with(&problem, mpc, |_| {}).unwrap();
+    for r in &run.records {
+        assert_eq!(
+            r.outcome.label(),
+            "converged",
+            "{strategy} {method:?} step {}",
+            r.step
+        );
+    }
+    MethodLoop {
+        cost: run.records.iter().map(|r| r.stage_cost).sum(),
+        fallbacks: run.records.iter().map(|r| r.sqp_fallbacks).sum(),
+        steps: run
+            .records
+            .iter()
+            .map(|r| (r.levels.clone(), r.plan_objective))
+            .collect(),
+    }
 }
 
 /// Total cost, each step's plan objective, the SQP fallbacks and the iterations of a closed
@@ -137,6 +170,19 @@ fn the_exact_curvature_near_the_end_keeps_the_plans_and_saves_iterations() {
     assert!(saved > 0, "no iteration saved");
 }
 
+/// The interior point's closed loop converges at every step without the SQP, its plans are at
+/// least as good as the SQP's from the same state, and its total cost is not higher.
+///
+/// Plans are compared only while both loops are at the same tank levels (to [`SAME_LEVEL_M`]):
+/// once the methods find different minima the loops go on from different states, and the plans'
+/// objectives say nothing about the methods. Measured (total costs, interior point against SQP;
+/// the largest level difference at the start of steps 1–5):
+/// - 4 tanks `none`: 54.25724 against 54.25658; 1.8e-5 … 8.6e-5 m, so all 6 plans are compared
+///   (objectives within 8.5e-6 relative: the stop test's tolerance);
+/// - 4 tanks idib: 51.205 against 53.376; 0.017 … 0.055 m. At step 0 the interior point's plan
+///   is the better, 145.57 against 147.91;
+/// - 8 tanks `none`: 64.97 against 67.68, step 0 172.54 against 185.90; idib 65.17 against 68.28,
+///   step 0 176.82 against 189.45; the levels then 0.18 … 0.28 m apart.
 #[test]
 fn the_interior_point_closed_loop_converges_and_is_not_worse_than_the_sqps() {
     for (tanks, seed) in [(4, 2), (8, 1)] {
@@ -144,14 +190,40 @@ fn the_interior_point_closed_loop_converges_and_is_not_worse_than_the_sqps() {
         for strategy in [Strategy::None, Strategy::Idib] {
             let ipm = closed_loop(&problem, strategy, NlpMethod::InteriorPoint, 6);
             let sqp = closed_loop(&problem, strategy, NlpMethod::Sqp, 6);
-            let tag = format!("tanks {tanks} {strategy}: interior point {ipm:?}, SQP {sqp:?}");
-            assert_eq!(ipm.2, 0, "{tag}: starts handed to the SQP");
-            // Measured (cost, mean plan objective): 4 tanks none 33.9659 / 91.7310 against
-            // 33.9645 / 91.7303, idib 33.79 / 95.26 against 39.31 / 98.33; 8 tanks none
-            // 78.64 / 177.75 against 85.31 / 182.28, idib 79.25 / 186.95 against 85.27 / 191.51.
-            // Where both find the same minimum they differ by the stop test's tolerance.
-            assert!(ipm.0 <= sqp.0 * (1.0 + 1e-3), "{tag}: closed-loop cost");
-            assert!(ipm.1 <= sqp.1 * (1.0 + 1e-4), "{tag}: mean plan objective");
+            let tag = format!(
+                "tanks {tanks} {strategy}: costs {} (interior point) and {} (SQP)",
+                ipm.cost, sqp.cost
+            );
+            assert_eq!(ipm.fallbacks, 0, "{tag}: starts handed to the SQP");
+            let same_state = ipm
+                .steps
+                .iter()
+                .zip(&sqp.steps)
+                .take_while(|((a, _), (b, _))| {
+                    a.iter().zip(b).all(|(a, b)| (a - b).abs() <= SAME_LEVEL_M)
+                })
+                .count();
+            assert!(
+                same_state >= 1,
+                "{tag}: step 0 starts from the scenario's levels"
+            );
+            for (k, ((_, got), (_, want))) in ipm
+                .steps
+                .iter()
+                .zip(&sqp.steps)
+                .take(same_state)
+                .enumerate()
+            {
+                // Where both find the same minimum they differ by the stop test's tolerance.
+                assert!(
+                    *got <= want + 1e-4 * want.abs(),
+                    "{tag}: step {k}'s plan objective {got} against the SQP's {want}"
+                );
+            }
+            assert!(
+                ipm.cost <= sqp.cost * (1.0 + 1e-3),
+                "{tag}: closed-loop cost"
+            );
         }
     }
 }

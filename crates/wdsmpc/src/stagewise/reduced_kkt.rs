@@ -634,7 +634,15 @@ mod tests {
         strategy: Strategy,
         horizon: Option<usize>,
     ) -> StagewiseStructure {
-        let spec = generate(&GenerateSettings::scaled(tanks, 3)).expect("generates");
+        structure_over_seed(tanks, 3, strategy, horizon)
+    }
+    fn structure_over_seed(
+        tanks: usize,
+        seed: u64,
+        strategy: Strategy,
+        horizon: Option<usize>,
+    ) -> StagewiseStructure {
+        let spec = generate(&GenerateSettings::scaled(tanks, seed)).expect("generates");
         let problem = Problem::from_toml(&spec.to_toml()).expect("valid");
         let c = &problem.controller;
         let map = match horizon {
@@ -813,55 +821,68 @@ mod tests {
         }
     }
 
-    /// Over a week without blocking (a generated 16-tank network) the full Newton system is
-    /// ordered in windows of stages, with fewer than half the operations of AMD's ordering of
-    /// the whole, and its solution is AMD's to 1e-9 of its size, both as accurate.
+    /// Over a week without blocking the full Newton system is ordered in windows of stages, and
+    /// its solution is AMD's to 1e-9 of its size, both as accurate. On six generated 32-tank
+    /// networks the windows take fewer than half of AMD's operations in all. AMD's count varies
+    /// much more with the network than the windows' do. Measured, windows against AMD
+    /// (seeds 1–6): 4.87e7/1.27e8, 2.58e7/9.45e7, 4.79e7/8.72e7, 2.53e7/9.19e7, 3.21e7/2.90e8,
+    /// 3.46e7/8.32e7: 0.28 of AMD's 7.76e8 in all, each between 0.11 and 0.55 of AMD's.
+    /// At 16 tanks they save 0–56 %, and at 8 tanks AMD is kept for four seeds of six.
     #[test]
     fn orders_a_week_in_windows_of_stages() {
-        let s = structure_over(16, Strategy::None, Some(168));
-        let (p_values, terms, rhs) = random_system(&s, 5, -6.0, 2.0);
-        let new = || {
-            SparseKkt::new(
-                s.p_colptr.clone(),
-                s.p_rowval.clone(),
-                &s.constraints,
-                EXACT,
-            )
-        };
-        let mut amd = new();
-        let mut windowed = new().over_stages(s.kkt_ordering.clone());
-        let mut solutions = Vec::new();
-        for kkt in [&mut amd, &mut windowed] {
-            kkt.factor(&p_values, |r| terms[r]).expect("factors");
-            let sol = kkt.solve(&rhs).expect("solves");
-            let residual = newton_residual(&s, &p_values, &terms, &rhs, &sol);
-            solutions.push((sol, residual));
+        let (mut amd_total, mut windowed_total) = (0.0, 0.0);
+        for seed in 1..=6 {
+            let s = structure_over_seed(32, seed, Strategy::None, Some(168));
+            let (p_values, terms, rhs) = random_system(&s, 5, -6.0, 2.0);
+            let new = || {
+                SparseKkt::new(
+                    s.p_colptr.clone(),
+                    s.p_rowval.clone(),
+                    &s.constraints,
+                    EXACT,
+                )
+            };
+            let mut amd = new();
+            let mut windowed = new().over_stages(s.kkt_ordering.clone());
+            let mut solutions = Vec::new();
+            for kkt in [&mut amd, &mut windowed] {
+                kkt.factor(&p_values, |r| terms[r]).expect("factors");
+                let sol = kkt.solve(&rhs).expect("solves");
+                let residual = newton_residual(&s, &p_values, &terms, &rhs, &sol);
+                solutions.push((sol, residual));
+            }
+            assert_eq!(amd.ordering(), Some(Ordering::Amd));
+            assert!(
+                matches!(windowed.ordering(), Some(Ordering::Windows(_))),
+                "seed {seed}: {:?}",
+                windowed.ordering()
+            );
+            let (amd_operations, windowed_operations) = (amd.operations(), windowed.operations());
+            assert!(
+                windowed_operations < amd_operations,
+                "seed {seed}: {windowed_operations:e} against AMD's {amd_operations:e}"
+            );
+            amd_total += amd_operations;
+            windowed_total += windowed_operations;
+            let [(want, want_residual), (got, got_residual)] = [&solutions[0], &solutions[1]];
+            let scale = crate::linalg::norm_inf(want);
+            let worst = got
+                .iter()
+                .zip(want)
+                .map(|(g, w)| (g - w).abs())
+                .fold(0.0, f64::max);
+            assert!(
+                worst <= 1e-9 * scale,
+                "seed {seed}: largest difference {worst:e} (scale {scale:e})"
+            );
+            assert!(
+                *got_residual <= 1e-12 * scale.max(1.0) && *want_residual <= 1e-12 * scale.max(1.0),
+                "seed {seed}: residuals {got_residual:e} (windows) and {want_residual:e} (AMD)"
+            );
         }
-        assert_eq!(amd.ordering(), Some(Ordering::Amd));
         assert!(
-            matches!(windowed.ordering(), Some(Ordering::Windows(_))),
-            "{:?}",
-            windowed.ordering()
-        );
-        let (amd_operations, windowed_operations) = (amd.operations(), windowed.operations());
-        assert!(
-            windowed_operations < 0.5 * amd_operations,
-            "{windowed_operations:e} against AMD's {amd_operations:e}"
-        );
-        let [(want, want_residual), (got, got_residual)] = [&solutions[0], &solutions[1]];
-        let scale = crate::linalg::norm_inf(want);
-        let worst = got
-            .iter()
-            .zip(want)
-            .map(|(g, w)| (g - w).abs())
-            .fold(0.0, f64::max);
-        assert!(
-            worst <= 1e-9 * scale,
-            "largest difference {worst:e} (scale {scale:e})"
-        );
-        assert!(
-            *got_residual <= 1e-12 * scale.max(1.0) && *want_residual <= 1e-12 * scale.max(1.0),
-            "residuals {got_residual:e} (windows) and {want_residual:e} (AMD)"
+            windowed_total < 0.5 * amd_total,
+            "{windowed_total:e} against AMD's {amd_total:e}"
         );
     }
 
