@@ -4,7 +4,7 @@
 mod common;
 
 use wdsmpc::mpc::Mpc;
-use wdsmpc::sim;
+use wdsmpc::sim::{self, StepRecord};
 use wdsmpc::solver::{KktForm, NlpMethod, QpFormulation, SqpSettings, Switch};
 use wdsmpc::{Problem, Strategy};
 
@@ -27,41 +27,25 @@ fn closed_loop(
     method: NlpMethod,
     steps: usize,
 ) -> MethodLoop {
-    let mut problem = problem.clone();
-    problem.scenario.simulation_steps = steps;
-    let mut controller = problem.controller.clone();
-    controller.solver.qp.formulation = QpFormulation::Stagewise;
-    controller.solver.method = method;
-    let sample = problem.scenario.sample_time_h;
-    let mpc = Mpc::new(&problem.network, sample, &controller, strategy).unwrap();
-    let run = sim::run_closed_loop_with(&problem, mpc, |_| {}).unwrap();
-    for r in &run.records {
-        assert_eq!(
-            r.outcome.label(),
-            "converged",
-            "{strategy} {method:?} step {}",
-            r.step
-        );
-    }
+    let records = converged_loop(problem, strategy, steps, |s| s.method = method);
     MethodLoop {
-        cost: run.records.iter().map(|r| r.stage_cost).sum(),
-        fallbacks: run.records.iter().map(|r| r.sqp_fallbacks).sum(),
-        steps: run
-            .records
+        cost: records.iter().map(|r| r.stage_cost).sum(),
+        fallbacks: records.iter().map(|r| r.sqp_fallbacks).sum(),
+        steps: records
             .iter()
             .map(|r| (r.levels.clone(), r.plan_objective))
             .collect(),
     }
 }
 
-/// Total cost, each step's plan objective, the SQP fallbacks and the iterations of a closed
-/// loop of `steps` stage-wise steps, with the solver settings `adjust` leaves.
-fn closed_loop_with(
+/// The records of a closed loop of `steps` stage-wise steps with the solver settings `adjust`
+/// leaves, each step checked to have converged.
+fn converged_loop(
     problem: &Problem,
     strategy: Strategy,
     steps: usize,
     adjust: impl Fn(&mut SqpSettings),
-) -> (f64, Vec<f64>, usize, usize) {
+) -> Vec<StepRecord> {
     let mut problem = problem.clone();
     problem.scenario.simulation_steps = steps;
     let mut controller = problem.controller.clone();
@@ -79,10 +63,22 @@ fn closed_loop_with(
             r.step
         );
     }
-    let cost = run.records.iter().map(|r| r.stage_cost).sum();
-    let objectives = run.records.iter().map(|r| r.plan_objective).collect();
-    let fallbacks = run.records.iter().map(|r| r.sqp_fallbacks).sum();
-    let iterations = run.records.iter().map(|r| r.sqp_iterations).sum();
+    run.records
+}
+
+/// Total cost, each step's plan objective, the SQP fallbacks and the iterations of a closed
+/// loop of `steps` stage-wise steps, with the solver settings `adjust` leaves.
+fn closed_loop_with(
+    problem: &Problem,
+    strategy: Strategy,
+    steps: usize,
+    adjust: impl Fn(&mut SqpSettings),
+) -> (f64, Vec<f64>, usize, usize) {
+    let records = converged_loop(problem, strategy, steps, adjust);
+    let cost = records.iter().map(|r| r.stage_cost).sum();
+    let objectives = records.iter().map(|r| r.plan_objective).collect();
+    let fallbacks = records.iter().map(|r| r.sqp_fallbacks).sum();
+    let iterations = records.iter().map(|r| r.sqp_iterations).sum();
     (cost, objectives, fallbacks, iterations)
 }
 

@@ -821,6 +821,49 @@ mod tests {
         }
     }
 
+    /// The full Newton system of `s` (random values, `seed`) factored and solved in AMD's
+    /// ordering and in the one its stages' analysis chooses: each system with its solution and
+    /// that solution's residual in the exact system.
+    fn amd_and_chosen(s: &StagewiseStructure, seed: u64) -> [(SparseKkt, Vec<f64>, f64); 2] {
+        let (p_values, terms, rhs) = random_system(s, seed, -6.0, 2.0);
+        let new = || {
+            SparseKkt::new(
+                s.p_colptr.clone(),
+                s.p_rowval.clone(),
+                &s.constraints,
+                EXACT,
+            )
+        };
+        [new(), new().over_stages(s.kkt_ordering.clone())].map(|mut kkt| {
+            kkt.factor(&p_values, |r| terms[r]).expect("factors");
+            let sol = kkt.solve(&rhs).expect("solves");
+            let residual = newton_residual(s, &p_values, &terms, &rhs, &sol);
+            (kkt, sol, residual)
+        })
+    }
+
+    /// `got` is `want` to 1e-9 of its size, and both residuals are within 1e-12 of it.
+    fn assert_same_solution(tag: &str, want: (&[f64], f64), got: (&[f64], f64)) {
+        let scale = crate::linalg::norm_inf(want.0);
+        let worst = got
+            .0
+            .iter()
+            .zip(want.0)
+            .map(|(g, w)| (g - w).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            worst <= 1e-9 * scale,
+            "{tag}: largest difference {worst:e} (scale {scale:e})"
+        );
+        let allowed = 1e-12 * scale.max(1.0);
+        assert!(
+            got.1 <= allowed && want.1 <= allowed,
+            "{tag}: residuals {:e} (chosen) and {:e} (AMD)",
+            got.1,
+            want.1
+        );
+    }
+
     /// Over a week without blocking the full Newton system is ordered in windows of stages, and
     /// its solution is AMD's to 1e-9 of its size, both as accurate. On six generated 32-tank
     /// networks the windows take fewer than half of AMD's operations in all. AMD's count varies
@@ -833,24 +876,7 @@ mod tests {
         let (mut amd_total, mut windowed_total) = (0.0, 0.0);
         for seed in 1..=6 {
             let s = structure_over_seed(32, seed, Strategy::None, Some(168));
-            let (p_values, terms, rhs) = random_system(&s, 5, -6.0, 2.0);
-            let new = || {
-                SparseKkt::new(
-                    s.p_colptr.clone(),
-                    s.p_rowval.clone(),
-                    &s.constraints,
-                    EXACT,
-                )
-            };
-            let mut amd = new();
-            let mut windowed = new().over_stages(s.kkt_ordering.clone());
-            let mut solutions = Vec::new();
-            for kkt in [&mut amd, &mut windowed] {
-                kkt.factor(&p_values, |r| terms[r]).expect("factors");
-                let sol = kkt.solve(&rhs).expect("solves");
-                let residual = newton_residual(&s, &p_values, &terms, &rhs, &sol);
-                solutions.push((sol, residual));
-            }
+            let [(amd, want, want_residual), (windowed, got, got_residual)] = amd_and_chosen(&s, 5);
             assert_eq!(amd.ordering(), Some(Ordering::Amd));
             assert!(
                 matches!(windowed.ordering(), Some(Ordering::Windows(_))),
@@ -864,21 +890,8 @@ mod tests {
             );
             amd_total += amd_operations;
             windowed_total += windowed_operations;
-            let [(want, want_residual), (got, got_residual)] = [&solutions[0], &solutions[1]];
-            let scale = crate::linalg::norm_inf(want);
-            let worst = got
-                .iter()
-                .zip(want)
-                .map(|(g, w)| (g - w).abs())
-                .fold(0.0, f64::max);
-            assert!(
-                worst <= 1e-9 * scale,
-                "seed {seed}: largest difference {worst:e} (scale {scale:e})"
-            );
-            assert!(
-                *got_residual <= 1e-12 * scale.max(1.0) && *want_residual <= 1e-12 * scale.max(1.0),
-                "seed {seed}: residuals {got_residual:e} (windows) and {want_residual:e} (AMD)"
-            );
+            let tag = format!("seed {seed}");
+            assert_same_solution(&tag, (&want, want_residual), (&got, got_residual));
         }
         assert!(
             windowed_total < 0.5 * amd_total,
