@@ -5,8 +5,9 @@
 //! The Newton system of the stage-wise OCP without blocking is a grid: the network in one
 //! direction, the horizon in the other. AMD finds a *network-major* ordering (it eliminates the
 //! levels of one tank over the whole horizon, much as condensing does), whose fill grows faster
-//! than the horizon: on the benchmark suite's Barcelona-size system `nnz(L)` is 93 k at
-//! Np = 24 and 1.62 M at Np = 168, and the operations (`Σ_j count_j²`) 4.8e6 and 6.5e8.
+//! than the horizon: on the benchmark suite's Barcelona-size system the operations
+//! (`Σ_j count_j²`) are 1.02e7 at Np = 24 and 9.2e8 at Np = 168 (on the network the generator
+//! made before 2026-12-22 4.8e6 and 6.5e8, with `nnz(L)` 93 k and 1.62 M).
 //! Eliminating *stage by stage* (as a Riccati recursion does) is linear in the horizon, but
 //! each stage then carries every level and every actuator's last input, densely: 9.2e7
 //! operations at Np = 24.
@@ -18,8 +19,13 @@
 //! window's interior together with the separators next to it, those joined into a clique, so
 //! that it keeps the fill that reaches the separators small (a constrained ordering in the
 //! manner of CAMD); the separators are then dropped from its order. At Np = 168 on the same
-//! system six windows take 1.75e8 operations and leave `nnz(L)` at 1.10 M; the closed loop's
-//! steps take a quarter to a third less time per iteration.
+//! system six windows take 2.67e8 operations (1.75e8 on the earlier network, `nnz(L)` 1.10 M);
+//! the closed loop's steps took a quarter to a third less time per iteration.
+//!
+//! Nested dissection in time (the stages halved recursively, each half's separator after both
+//! halves) was tried and takes more: at Np = 168 3.9e8 operations with leaves of 12 or 16
+//! stages and 6.8e8 with leaves of 8, against 2.67e8 for six flat windows. Every cut's
+//! separator holds the levels and the inputs that cross it, and the more cuts, the more of them.
 //!
 //! Which ordering is used is decided by counting: [`super::ldl::cheapest_ordering`] counts
 //! each candidate's operations and keeps AMD's ordering unless a windowed one saves more than
