@@ -6,9 +6,10 @@
 //! and so that a case that exceeds its time budget or the memory cap can be stopped from outside.
 //! The child runs the closed loop from the scenario's start for `--steps` steps and reports each
 //! step on a line of JSON as it ends; it stops by itself between steps once the budget is spent,
-//! and the parent kills it when it is still running at 1.5 × budget + 5 s (a step that does not
-//! end) or when its resident memory passes the cap. A case cut short keeps the steps it measured
-//! and says so.
+//! but not before it has run [`STEPS_BEFORE_BUDGET`] steps (the cold first step and one warm
+//! step, which the medians need). The parent kills it when no step has ended for 1.5 × budget
+//! + 5 s (a step that does not end), or when its resident memory passes the cap. A case cut short
+//! keeps the steps it measured and says so.
 //!
 //! Per-step figures are wall times of the controller's whole step (forecast, OCP instance,
 //! SQP from every starting point), warm-started: step 0 (no previous plan) is reported apart
@@ -45,7 +46,9 @@ pub struct SuiteArgs {
     /// statistics are over the rest). A day by default: the early hours are not typical.
     #[arg(long, default_value_t = 24)]
     steps: usize,
-    /// Time budget per case [s]; a case still running then is cut short and marked.
+    /// Time budget per case [s]; a case still running then is cut short and marked (after its
+    /// first two steps, the cold one and a warm one, whatever they take). A step that runs
+    /// for 1.5 × budget + 5 s is stopped and marked `killed (budget)`.
     #[arg(long, default_value_t = 60.0)]
     budget_s: f64,
     /// Resident memory [MiB] above which a case is stopped and marked.
@@ -302,6 +305,11 @@ fn proc_status_kib(pid: Option<u32>, key: &str) -> Option<u64> {
         .and_then(|rest| rest.trim().trim_end_matches("kB").trim().parse().ok())
 }
 
+/// The steps a case runs whatever its budget: the cold first step and one warm step, so that
+/// a case whose first step alone takes the budget (Barcelona at Np = 168 without blocking,
+/// some 70 s) still has a warm median and its target cell a figure.
+const STEPS_BEFORE_BUDGET: usize = 2;
+
 /// The hidden `bench-case` subcommand: one case, reported on stdout as JSON lines.
 pub fn run_case(config: Option<&Path>, args: &CaseArgs) -> Result<()> {
     let clock = Instant::now();
@@ -323,7 +331,7 @@ pub fn run_case(config: Option<&Path>, args: &CaseArgs) -> Result<()> {
     let mut u_prev = sc.input_prev_m3h.clone();
     let mut cut_short = false;
     for k in 0..sc.simulation_steps {
-        if clock.elapsed().as_secs_f64() >= args.budget_s {
+        if k >= STEPS_BEFORE_BUDGET && clock.elapsed().as_secs_f64() >= args.budget_s {
             cut_short = true;
             break;
         }
@@ -461,13 +469,18 @@ fn run_child(config: Option<&Path>, case: &Case, args: &SuiteArgs) -> Result<Cas
         let _ = std::io::Read::read_to_string(&mut BufReader::new(stderr), &mut text);
         text
     });
-    let hard_deadline = Duration::from_secs_f64(1.5 * args.budget_s + 5.0);
+    // The longest a step may run: the deadline counts from the start, then from each step's end.
+    let step_deadline = Duration::from_secs_f64(1.5 * args.budget_s + 5.0);
+    let mut last_progress = Instant::now();
     let mem_cap_kib = args.mem_cap_mib.saturating_mul(1024);
     let mut events: Vec<Event> = Vec::new();
     let mut killed: Option<&'static str> = None;
     let mut last_hwm: Option<u64> = None;
     let exit = loop {
         while let Ok(ev) = rx.try_recv() {
+            if matches!(ev, Event::Step { .. }) {
+                last_progress = Instant::now();
+            }
             events.push(ev);
         }
         if let Some(status) = child.try_wait().context("waiting for the child")? {
@@ -477,7 +490,7 @@ fn run_child(config: Option<&Path>, case: &Case, args: &SuiteArgs) -> Result<Cas
         let rss = proc_status_kib(Some(pid), "VmRSS:").unwrap_or(0);
         let reason = if rss > mem_cap_kib {
             Some("killed (memory cap)")
-        } else if clock.elapsed() > hard_deadline {
+        } else if last_progress.elapsed() > step_deadline {
             Some("killed (budget)")
         } else {
             None

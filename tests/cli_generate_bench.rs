@@ -145,6 +145,34 @@ fn bench_suite_cuts_a_case_short_at_its_budget_and_says_so() {
     assert!(text(&out.stdout).contains(state), "{}", text(&out.stdout));
 }
 
+/// A case whose first step alone spends the budget still runs one warm step, so that its
+/// median (and a target cell's figure) exists; then it stops at the budget.
+#[test]
+fn bench_suite_runs_one_warm_step_past_a_spent_budget() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = wdsmpc(
+        dir.path(),
+        &[
+            "bench-suite",
+            "--cases",
+            "tanks8/np24/ib",
+            "--steps",
+            "50",
+            "--budget-s",
+            "0.000001",
+            "--out",
+            "b.json",
+        ],
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("b.json")).unwrap()).unwrap();
+    let c = &json["cases"][0];
+    assert_eq!(c["state"], "cut short (budget)", "{c}");
+    assert_eq!(c["steps_done"], 2, "{c}");
+    assert!(c["median_ms"].as_f64().is_some_and(|m| m > 0.0), "{c}");
+}
+
 #[test]
 fn bench_suite_rejects_an_unknown_case() {
     let dir = tempfile::tempdir().unwrap();
