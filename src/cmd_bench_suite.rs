@@ -7,9 +7,9 @@
 //! The child runs the closed loop from the scenario's start for `--steps` steps and reports each
 //! step on a line of JSON as it ends; it stops by itself between steps once the budget is spent,
 //! but not before it has run [`STEPS_BEFORE_BUDGET`] steps (the cold first step and one warm
-//! step, which the medians need). The parent kills it when no step has ended for 1.5 × budget
-//! + 5 s (a step that does not end), or when its resident memory passes the cap. A case cut short
-//! keeps the steps it measured and says so.
+//! step, which the medians need). The parent kills it when no step has ended for
+//! `1.5 × budget + 5 s` (a step that does not end), or when its resident memory passes the cap.
+//! A case cut short keeps the steps it measured and says so.
 //!
 //! Per-step figures are wall times of the controller's whole step (forecast, OCP instance,
 //! SQP from every starting point), warm-started: step 0 (no previous plan) is reported apart
