@@ -114,60 +114,46 @@ fn bench_suite_measures_cases_in_child_processes_and_writes_json() {
     assert_eq!(cases[1]["tanks"], 2);
 }
 
-#[test]
-fn bench_suite_cuts_a_case_short_at_its_budget_and_says_so() {
+/// `bench-suite` on the one case `tanks8/np24/ib` for `steps` steps within `budget_s`: its row
+/// of the JSON and the printed tables.
+fn suite_on_one_case(steps: &str, budget_s: &str) -> (serde_json::Value, String) {
     let dir = tempfile::tempdir().unwrap();
-    // 2000 closed-loop steps of an 8-tank network cannot fit in one second.
-    let out = wdsmpc(
-        dir.path(),
-        &[
-            "bench-suite",
-            "--cases",
-            "tanks8/np24/ib",
-            "--steps",
-            "2000",
-            "--budget-s",
-            "1",
-            "--out",
-            "b.json",
-        ],
-    );
+    let args = [
+        "bench-suite",
+        "--cases",
+        "tanks8/np24/ib",
+        "--steps",
+        steps,
+        "--budget-s",
+        budget_s,
+        "--out",
+        "b.json",
+    ];
+    let out = wdsmpc(dir.path(), &args);
     assert!(out.status.success(), "{}", text(&out.stderr));
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("b.json")).unwrap()).unwrap();
-    let c = &json["cases"][0];
+    (json["cases"][0].clone(), text(&out.stdout))
+}
+
+#[test]
+fn bench_suite_cuts_a_case_short_at_its_budget_and_says_so() {
+    // 2000 closed-loop steps of an 8-tank network cannot fit in one second.
+    let (c, stdout) = suite_on_one_case("2000", "1");
     let state = c["state"].as_str().unwrap();
     assert!(
         state == "cut short (budget)" || state == "killed (budget)",
         "{c}"
     );
     assert!(c["steps_done"].as_u64().unwrap() < 2000);
-    assert!(text(&out.stdout).contains(state), "{}", text(&out.stdout));
+    assert!(stdout.contains(state), "{stdout}");
 }
 
 /// A case whose first step alone spends the budget still runs one warm step, so that its
 /// median (and a target cell's figure) exists; then it stops at the budget.
 #[test]
 fn bench_suite_runs_one_warm_step_past_a_spent_budget() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = wdsmpc(
-        dir.path(),
-        &[
-            "bench-suite",
-            "--cases",
-            "tanks8/np24/ib",
-            "--steps",
-            "50",
-            "--budget-s",
-            "0.000001",
-            "--out",
-            "b.json",
-        ],
-    );
-    assert!(out.status.success(), "{}", text(&out.stderr));
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("b.json")).unwrap()).unwrap();
-    let c = &json["cases"][0];
+    let (c, _) = suite_on_one_case("50", "0.000001");
     assert_eq!(c["state"], "cut short (budget)", "{c}");
     assert_eq!(c["steps_done"], 2, "{c}");
     assert!(c["median_ms"].as_f64().is_some_and(|m| m > 0.0), "{c}");
