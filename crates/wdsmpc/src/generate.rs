@@ -24,15 +24,15 @@
 //! # Sizing (the invariant)
 //!
 //! Each node's *peak throughput* `R` is its own peak demand (`base × max pattern × 1.08`, the
-//! largest day multiplier that can be drawn) plus the peak throughput of its children in the tree. Its primary link's capacity
-//! is `R` times a margin in [1.5, 2.2], every flow bound starts at 0, and extra links carry
-//! 30–80 % of their target's `R`. So at every step of the scenario the *steady policy* (every
-//! primary link carries exactly what its subtree draws at that step, extra links are shut) meets
-//! every demand within the actuator bounds and keeps every tank's level constant: the junction
-//! balance is feasible, and a controller can keep the tanks in their band. Tanks store 6 to 14 hours
-//! of their mean throughput inside the band, which leaves room to shift pumping to cheap hours.
-//! The junction rows of the balance are independent (each junction has a primary valve no other
-//! junction touches). `u(−1)` is the steady policy at step 0.
+//! largest day multiplier that can be drawn) plus the peak throughput of its children in the tree.
+//! Its primary link's capacity is `R` times a margin in [1.5, 2.2], every flow bound starts at 0,
+//! and extra links carry 30–80 % of their target's `R`. So at every step of the scenario the
+//! *steady policy* (every primary link carries exactly what its subtree draws at that step, extra
+//! links are shut) meets every demand within the actuator bounds and keeps every tank's level
+//! constant: the junction balance is feasible, and a controller can keep the tanks in their band.
+//! Tanks store 6 to 14 hours of their mean throughput inside the band, which leaves room to shift
+//! pumping to cheap hours. The junction rows of the balance are independent (each junction has a
+//! primary valve no other junction touches). `u(−1)` is the steady policy at step 0.
 //!
 //! # Determinism
 //!
@@ -415,6 +415,7 @@ pub fn generate(settings: &GenerateSettings) -> Result<ConfigSpec, GenerateError
     let mut day_rng = SplitMix64::new(s.seed ^ DAY_STREAM);
     let day_multipliers: Vec<f64> = (0..days)
         .map(|d| {
+            // Day d takes the stream's d-th number (day 0's is drawn and left unused).
             let drawn = round_to(day_rng.range(DAY_MULTIPLIER.0, DAY_MULTIPLIER.1), 3);
             if d == 0 {
                 1.0
