@@ -636,6 +636,8 @@ mod tests {
     ) -> StagewiseStructure {
         structure_over_seed(tanks, 3, strategy, horizon)
     }
+
+    /// [`structure_over`] on the network generated from `seed`.
     fn structure_over_seed(
         tanks: usize,
         seed: u64,
@@ -842,28 +844,6 @@ mod tests {
         })
     }
 
-    /// `got` is `want` to 1e-9 of its size, and both residuals are within 1e-12 of it.
-    fn assert_same_solution(tag: &str, want: (&[f64], f64), got: (&[f64], f64)) {
-        let scale = crate::linalg::norm_inf(want.0);
-        let worst = got
-            .0
-            .iter()
-            .zip(want.0)
-            .map(|(g, w)| (g - w).abs())
-            .fold(0.0, f64::max);
-        assert!(
-            worst <= 1e-9 * scale,
-            "{tag}: largest difference {worst:e} (scale {scale:e})"
-        );
-        let allowed = 1e-12 * scale.max(1.0);
-        assert!(
-            got.1 <= allowed && want.1 <= allowed,
-            "{tag}: residuals {:e} (chosen) and {:e} (AMD)",
-            got.1,
-            want.1
-        );
-    }
-
     /// Over a week without blocking the full Newton system is ordered in windows of stages, and
     /// its solution is AMD's to 1e-9 of its size, both as accurate. On six generated 32-tank
     /// networks the windows take fewer than half of AMD's operations in all. AMD's count varies
@@ -890,8 +870,21 @@ mod tests {
             );
             amd_total += amd_operations;
             windowed_total += windowed_operations;
-            let tag = format!("seed {seed}");
-            assert_same_solution(&tag, (&want, want_residual), (&got, got_residual));
+            let scale = crate::linalg::norm_inf(&want);
+            let worst = got
+                .iter()
+                .zip(&want)
+                .map(|(g, w)| (g - w).abs())
+                .fold(0.0, f64::max);
+            assert!(
+                worst <= 1e-9 * scale,
+                "seed {seed}: largest difference {worst:e} (scale {scale:e})"
+            );
+            let allowed = 1e-12 * scale.max(1.0);
+            assert!(
+                got_residual <= allowed && want_residual <= allowed,
+                "seed {seed}: residuals {got_residual:e} (windows) and {want_residual:e} (AMD)"
+            );
         }
         assert!(
             windowed_total < 0.5 * amd_total,
