@@ -14,6 +14,10 @@
 //! Per-step figures are wall times of the controller's whole step (forecast, OCP instance,
 //! SQP from every starting point), warm-started: step 0 (no previous plan) is reported apart
 //! as `first`, and the median and max are over steps 1…
+//!
+//! Before and after each case the parent times a fixed piece of work, the [`machine_probe`]: on
+//! a shared machine the same code's medians move by a factor of two or more within minutes, and
+//! the probe shows how fast the machine was when each case ran.
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
@@ -408,7 +412,60 @@ struct CaseResult {
     max_band_violation_m: f64,
     peak_rss_mib: Option<f64>,
     wall_s: f64,
+    /// [`machine_probe`] just before the case and just after it, ms.
+    machine_probe_ms: Option<f64>,
+    machine_probe_after_ms: Option<f64>,
     step_ms: Vec<f64>,
+}
+
+/// The probe's matrix: a banded symmetric positive definite matrix of this order ...
+const PROBE_ORDER: usize = 10_000;
+/// ... with these offsets below the diagonal (a few short ones, as a horizon's stages couple
+/// their neighbours, and one long one).
+const PROBE_OFFSETS: [usize; 4] = [1, 2, 7, 24];
+/// Timed rounds of the probe (the median is reported), each a factorisation and solves.
+const PROBE_ROUNDS: usize = 7;
+const PROBE_SOLVES: usize = 4;
+
+/// The median time of one round of fixed work, in ms: a numeric factorisation of a fixed sparse
+/// matrix by the supernodal `LDLᵀ` of the interior point's Newton systems and
+/// [`PROBE_SOLVES`] solves with it, as an interior-point iteration does. The same code and
+/// input every time, so a change in its figure is the machine's; `None` if the fixed matrix
+/// fails to factor (it does not).
+fn machine_probe() -> Option<f64> {
+    use wdsmpc::solver::ldl::{PivotRegularisation, SupernodalLdl};
+    let n = PROBE_ORDER;
+    let (mut colptr, mut rowval, mut values) = (vec![0], Vec::new(), Vec::new());
+    for c in 0..n {
+        for &offset in PROBE_OFFSETS.iter().rev() {
+            if c >= offset {
+                rowval.push(c - offset);
+                values.push(-1.0 / (offset as f64 + 1.0));
+            }
+        }
+        rowval.push(c);
+        values.push(4.0);
+        colptr.push(rowval.len());
+    }
+    let regularisation = PivotRegularisation {
+        eps: 1e-14,
+        delta: 1e-9,
+    };
+    let mut ldl = SupernodalLdl::new(&colptr, &rowval, &vec![1; n], regularisation).ok()?;
+    let rhs: Vec<f64> = (0..n).map(|i| 1.0 + (i % 7) as f64).collect();
+    let mut x = rhs.clone();
+    let mut rounds = Vec::with_capacity(PROBE_ROUNDS);
+    for _ in 0..PROBE_ROUNDS {
+        let clock = Instant::now();
+        ldl.factor(&values).ok()?;
+        for _ in 0..PROBE_SOLVES {
+            x.copy_from_slice(&rhs);
+            ldl.solve(&mut x);
+        }
+        rounds.push(clock.elapsed().as_secs_f64() * 1e3);
+    }
+    std::hint::black_box(&x);
+    median(&rounds)
 }
 
 fn median(values: &[f64]) -> Option<f64> {
@@ -537,6 +594,8 @@ fn run_child(config: Option<&Path>, case: &Case, args: &SuiteArgs) -> Result<Cas
         max_band_violation_m: 0.0,
         peak_rss_mib: last_hwm.map(|k| k as f64 / 1024.0),
         wall_s: clock.elapsed().as_secs_f64(),
+        machine_probe_ms: None,
+        machine_probe_after_ms: None,
         step_ms: Vec::new(),
     };
     let mut warm = Vec::new();
@@ -619,6 +678,31 @@ fn run_child(config: Option<&Path>, case: &Case, args: &SuiteArgs) -> Result<Cas
     r.sqp_iterations_mean =
         (!iterations.is_empty()).then(|| iterations.iter().sum::<f64>() / iterations.len() as f64);
     Ok(r)
+}
+
+/// The range of the probes over the run, and the case each end was measured beside.
+fn probe_line(results: &[CaseResult]) -> String {
+    let probed: Vec<(&str, f64)> = results
+        .iter()
+        .flat_map(|r| [r.machine_probe_ms, r.machine_probe_after_ms].map(|p| (r.id.as_str(), p)))
+        .filter_map(|(id, p)| p.map(|p| (id, p)))
+        .collect();
+    let by_time = |a: &&(&str, f64), b: &&(&str, f64)| a.1.total_cmp(&b.1);
+    let (Some(fastest), Some(slowest)) =
+        (probed.iter().min_by(by_time), probed.iter().max_by(by_time))
+    else {
+        return "\nMachine probe: not measured\n".into();
+    };
+    let values: Vec<f64> = probed.iter().map(|p| p.1).collect();
+    format!(
+        "\nMachine probe (a fixed sparse LDLᵀ factorisation and {PROBE_SOLVES} solves, before and after \
+         each case): median {:.2} ms, fastest {:.2} ms (beside {}), slowest {:.2} ms (beside {})\n",
+        median(&values).unwrap_or(f64::NAN),
+        fastest.1,
+        fastest.0,
+        slowest.1,
+        slowest.0
+    )
 }
 
 fn ms(x: Option<f64>) -> String {
@@ -882,7 +966,10 @@ pub fn run(config: Option<&Path>, args: &SuiteArgs) -> Result<()> {
     let mut results = Vec::new();
     for (i, c) in cases.iter().enumerate() {
         eprint!("[{}/{}] {} ... ", i + 1, cases.len(), c.id());
-        let r = run_child(config, c, args)?;
+        let probe = machine_probe();
+        let mut r = run_child(config, c, args)?;
+        r.machine_probe_ms = probe;
+        r.machine_probe_after_ms = machine_probe();
         eprintln!(
             "{} steps, median {} ms, peak {} MiB, {:.1} s{}",
             r.steps_done,
@@ -920,6 +1007,7 @@ pub fn run(config: Option<&Path>, args: &SuiteArgs) -> Result<()> {
     output::write_atomic(&args.out, serde_json::to_string_pretty(&json)?.as_bytes())
         .with_context(|| format!("writing {}", args.out.display()))?;
     print_tables(&results, &cases);
+    crate::write_stdout(&probe_line(&results));
     crate::write_stdout("\nIssue 4 targets (medians)\n");
     for t in &targets {
         crate::write_stdout(&format!(

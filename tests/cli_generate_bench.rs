@@ -74,6 +74,7 @@ fn bench_suite_measures_cases_in_child_processes_and_writes_json() {
     let table = text(&out.stdout);
     assert!(table.contains("reference"), "{table}");
     assert!(table.contains("Issue 4 targets"), "{table}");
+    assert!(table.contains("Machine probe"), "{table}");
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("b.json")).unwrap()).unwrap();
     let cases = json["cases"].as_array().unwrap();
@@ -86,6 +87,10 @@ fn bench_suite_measures_cases_in_child_processes_and_writes_json() {
         assert!(c["max_ms"].as_f64().unwrap() >= c["median_ms"].as_f64().unwrap());
         // VmHWM of the child: at least the size of a running binary.
         assert!(c["peak_rss_mib"].as_f64().unwrap() > 1.0, "{c}");
+        // The probes before and after the case: their fixed matrix factored (else null).
+        for probe in ["machine_probe_ms", "machine_probe_after_ms"] {
+            assert!(c[probe].as_f64().is_some_and(|p| p > 0.0), "{c}");
+        }
         // The starts' iterations add up to the steps' (the mean over the 3 steps), the slowest
         // start's are between the largest start's total and all of them, and every step kept
         // one start's plan (step 0 has a single start: without a plan the warm start is the
