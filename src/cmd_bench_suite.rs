@@ -15,9 +15,10 @@
 //! SQP from every starting point), warm-started: step 0 (no previous plan) is reported apart
 //! as `first`, and the median and max are over steps 1…
 //!
-//! Before and after each case the parent times a fixed piece of work, the [`machine_probe`]: on
-//! a shared machine the same code's medians move by a factor of two or more within minutes, and
-//! the probe shows how fast the machine was when each case ran.
+//! Before and after each case the parent times a fixed piece of work, the [`machine_probe`]. On
+//! a shared machine the same code's medians move by a factor of two or more within minutes; the
+//! probe shows where a run's machine changed. It is no correction factor: the cases are slowed
+//! by other amounts than the probe.
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
