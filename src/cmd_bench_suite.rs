@@ -15,7 +15,7 @@
 //! SQP from every starting point), warm-started: step 0 (no previous plan) is reported apart
 //! as `first`, and the median and max are over steps 1…
 //!
-//! Before and after each case the parent times a fixed piece of work, the [`machine_probe`]. On
+//! Before and after each case the parent times a fixed piece of work, the [`MachineProbe`]. On
 //! a shared machine the same code's medians move by a factor of two or more within minutes; the
 //! probe shows where a run's machine changed. It is no correction factor: the cases are slowed
 //! by other amounts than the probe.
@@ -413,7 +413,7 @@ struct CaseResult {
     max_band_violation_m: f64,
     peak_rss_mib: Option<f64>,
     wall_s: f64,
-    /// [`machine_probe`] just before the case and just after it, ms.
+    /// [`MachineProbe`] just before the case and just after it, ms.
     machine_probe_ms: Option<f64>,
     machine_probe_after_ms: Option<f64>,
     step_ms: Vec<f64>,
@@ -428,45 +428,65 @@ const PROBE_OFFSETS: [usize; 4] = [1, 2, 7, 24];
 const PROBE_ROUNDS: usize = 7;
 const PROBE_SOLVES: usize = 4;
 
-/// The median time of one round of fixed work, in ms: a numeric factorisation of a fixed sparse
-/// matrix by the supernodal `LDLᵀ` of the interior point's Newton systems and
-/// [`PROBE_SOLVES`] solves with it, as an interior-point iteration does. The same code and
-/// input every time, so a change in its figure is the machine's; `None` if the fixed matrix
-/// fails to factor (it does not).
-fn machine_probe() -> Option<f64> {
-    use wdsmpc::solver::ldl::{PivotRegularisation, SupernodalLdl};
-    let n = PROBE_ORDER;
-    let (mut colptr, mut rowval, mut values) = (vec![0], Vec::new(), Vec::new());
-    for c in 0..n {
-        for &offset in PROBE_OFFSETS.iter().rev() {
-            if c >= offset {
-                rowval.push(c - offset);
-                values.push(-1.0 / (offset as f64 + 1.0));
+/// A fixed piece of work, timed before and after each case: a numeric factorisation of a fixed
+/// sparse matrix by the supernodal `LDLᵀ` of the interior point's Newton systems and
+/// [`PROBE_SOLVES`] solves with it, as an interior-point iteration does. The same code and input
+/// every time, so a change in its figure is the machine's. The matrix and its symbolic analysis
+/// are made once per run.
+struct MachineProbe {
+    ldl: wdsmpc::solver::ldl::SupernodalLdl,
+    values: Vec<f64>,
+    rhs: Vec<f64>,
+    x: Vec<f64>,
+}
+
+impl MachineProbe {
+    /// `None` if the fixed matrix fails its analysis (it does not).
+    fn new() -> Option<Self> {
+        use wdsmpc::solver::ldl::{PivotRegularisation, SupernodalLdl};
+        let n = PROBE_ORDER;
+        let (mut colptr, mut rowval, mut values) = (vec![0], Vec::new(), Vec::new());
+        for c in 0..n {
+            for &offset in PROBE_OFFSETS.iter().rev() {
+                if c >= offset {
+                    rowval.push(c - offset);
+                    values.push(-1.0 / (offset as f64 + 1.0));
+                }
             }
+            rowval.push(c);
+            values.push(4.0);
+            colptr.push(rowval.len());
         }
-        rowval.push(c);
-        values.push(4.0);
-        colptr.push(rowval.len());
+        // Diagonally dominant, so no pivot comes near the regularisation.
+        let regularisation = PivotRegularisation {
+            eps: 1e-14,
+            delta: 1e-9,
+        };
+        let ldl = SupernodalLdl::new(&colptr, &rowval, &vec![1; n], regularisation).ok()?;
+        let rhs: Vec<f64> = (0..n).map(|i| 1.0 + (i % 7) as f64).collect();
+        Some(MachineProbe {
+            ldl,
+            values,
+            x: rhs.clone(),
+            rhs,
+        })
     }
-    let regularisation = PivotRegularisation {
-        eps: 1e-14,
-        delta: 1e-9,
-    };
-    let mut ldl = SupernodalLdl::new(&colptr, &rowval, &vec![1; n], regularisation).ok()?;
-    let rhs: Vec<f64> = (0..n).map(|i| 1.0 + (i % 7) as f64).collect();
-    let mut x = rhs.clone();
-    let mut rounds = Vec::with_capacity(PROBE_ROUNDS);
-    for _ in 0..PROBE_ROUNDS {
-        let clock = Instant::now();
-        ldl.factor(&values).ok()?;
-        for _ in 0..PROBE_SOLVES {
-            x.copy_from_slice(&rhs);
-            ldl.solve(&mut x);
+
+    /// The median time of [`PROBE_ROUNDS`] rounds, in ms; `None` if the matrix fails to factor.
+    fn time_ms(&mut self) -> Option<f64> {
+        let mut rounds = Vec::with_capacity(PROBE_ROUNDS);
+        for _ in 0..PROBE_ROUNDS {
+            let clock = Instant::now();
+            self.ldl.factor(&self.values).ok()?;
+            for _ in 0..PROBE_SOLVES {
+                self.x.copy_from_slice(&self.rhs);
+                self.ldl.solve(&mut self.x);
+            }
+            rounds.push(clock.elapsed().as_secs_f64() * 1e3);
         }
-        rounds.push(clock.elapsed().as_secs_f64() * 1e3);
+        std::hint::black_box(&self.x);
+        median(&rounds)
     }
-    std::hint::black_box(&x);
-    median(&rounds)
 }
 
 fn median(values: &[f64]) -> Option<f64> {
@@ -965,12 +985,14 @@ pub fn run(config: Option<&Path>, args: &SuiteArgs) -> Result<()> {
     }
     let clock = Instant::now();
     let mut results = Vec::new();
+    let mut probe = MachineProbe::new();
+    let mut time_probe = || probe.as_mut().and_then(MachineProbe::time_ms);
     for (i, c) in cases.iter().enumerate() {
         eprint!("[{}/{}] {} ... ", i + 1, cases.len(), c.id());
-        let probe = machine_probe();
+        let before = time_probe();
         let mut r = run_child(config, c, args)?;
-        r.machine_probe_ms = probe;
-        r.machine_probe_after_ms = machine_probe();
+        r.machine_probe_ms = before;
+        r.machine_probe_after_ms = time_probe();
         eprintln!(
             "{} steps, median {} ms, peak {} MiB, {:.1} s{}",
             r.steps_done,
