@@ -464,18 +464,17 @@ impl ReducedKkt {
                 lambda_next = lambda;
             }
         }
-        // Step 1 back: the inequality rows' multipliers.
+        // Step 1 back: the inequality rows' products `a_r dx` and multipliers.
         w.row_products.resize(self.rows.n_rows() - n_eq, f64::NAN);
         let (x, multipliers) = sol.split_at_mut(n);
         for (((t, rhs_r, range), product), multiplier) in inequalities()
             .zip(w.row_products.iter_mut())
             .zip(&mut multipliers[n_eq..])
         {
+            *product = self.rows.entries_dot(range, x);
             *multiplier = if t.coupled {
-                *product = self.rows.entries_dot(range, x);
                 (*product - rhs_r) / t.diagonal
             } else {
-                *product = f64::NAN;
                 -rhs_r / t.diagonal
             };
         }
@@ -596,7 +595,7 @@ impl NewtonSystem for ReducedKkt {
     fn exact_curvature_pays(&self) -> bool {
         true
     }
-    /// The coupled rows' products from the last solve's step 1 back (`NaN` on a row left out).
+    /// Every inequality row's product from the last solve's step 1 back.
     fn inequality_row_products(&self) -> Option<&[f64]> {
         Some(&self.work.row_products)
     }
@@ -774,9 +773,9 @@ mod tests {
     }
 
     /// The products `a_r dx` the solve hands to the interior point are those of its solution on
-    /// every coupled inequality row (the same sums, so equal to the last bit), and `NaN` on the
-    /// rows left out of the system (the pump bounds); a solve into a used vector (not cleared
-    /// first) gives the same solution.
+    /// every inequality row, coupled or left out of the system (the pump bounds): the same sums,
+    /// so equal to the last bit. A solve into a used vector (not cleared first) gives the same
+    /// solution.
     #[test]
     fn hands_over_the_row_products_of_its_solution() {
         let s = structure(4, Strategy::Idib);
@@ -811,15 +810,12 @@ mod tests {
         assert!(s.pump_bound.iter().any(|&p| p), "some rows are left out");
         for r in s.n_equalities..m {
             let got = products[r - s.n_equalities];
-            if s.pump_bound[r] {
-                assert!(got.is_nan(), "row {r} is left out: {got}");
-            } else {
-                assert_eq!(
-                    got.to_bits(),
-                    rows.row_dot(r, &sol[..s.n_x]).to_bits(),
-                    "row {r}"
-                );
-            }
+            assert_eq!(
+                got.to_bits(),
+                rows.row_dot(r, &sol[..s.n_x]).to_bits(),
+                "row {r} (left out: {})",
+                s.pump_bound[r]
+            );
         }
     }
 
