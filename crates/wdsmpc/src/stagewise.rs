@@ -87,6 +87,8 @@ pub struct StagewiseStructure {
     level_ref: Vec<f64>,
     /// Per step `j`, the nonzeros `(i, S[j][i])` of the blocking matrix.
     s_terms: Vec<Vec<(usize, f64)>>,
+    /// The terms of `Σ_j c_j s_j s_jᵀ` entry by entry (see [`OuterTerms`]).
+    outer_terms: OuterTerms,
     /// Per step `j`, the nonzeros `(i, D[j][i])` of `D = ΔS` (the map of `Δu`).
     d_terms: Vec<Vec<(usize, f64)>>,
     /// `2 w_Δ DᵀD` (nb × nb), the smoothness part of every `M_a`.
@@ -189,6 +191,7 @@ impl StagewiseStructure {
             safety_min: tanks.iter().map(|t| t.safety_min_m).collect(),
             safety_max: tanks.iter().map(|t| t.safety_max_m).collect(),
             level_ref: tanks.iter().map(|t| t.level_ref_m).collect(),
+            outer_terms: OuterTerms::of(&s_terms, nb),
             s_terms,
             d_terms,
             smoothness_block,
@@ -468,6 +471,7 @@ impl StagewiseStructure {
             negative: Mat::zeros(self.n_blocks, self.n_blocks),
             evaluation: Evaluation::default(),
             scratch: (Vec::new(), Vec::new()),
+            step_weights: (Vec::new(), Vec::new()),
             convexification: Convexification::default(),
             exact_curvature: false,
             unfinished: None,
@@ -499,6 +503,8 @@ pub struct StagewiseWorkspace {
     evaluation: Evaluation,
     /// Scratch space of the curvature rule: the interior point's, and the SQP's.
     scratch: (Vec<f64>, Vec<f64>),
+    /// One pump's weights of `s_j s_jᵀ` per step: into the block, and kept apart (concave).
+    step_weights: (Vec<f64>, Vec<f64>),
     convexification: Convexification,
     /// Whether the interior point's next Hessian keeps all of the pumps' curvature.
     exact_curvature: bool,
@@ -720,6 +726,9 @@ impl StagewiseInstance {
             ws.block.clone_from(base);
             negative.as_mut_slice().fill(0.0);
             let mut any_negative = false;
+            let (positive, concave) = (&mut ws.step_weights.0, &mut ws.step_weights.1);
+            positive.clear();
+            concave.clear();
             for j in 0..s.horizon {
                 let q = u[j * nu + p.input];
                 let c = self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).d2;
@@ -727,23 +736,23 @@ impl StagewiseInstance {
                     && (q - p.lo).abs().min((p.hi - q).abs()) <= 1e-6 * (p.hi - p.lo);
                 // This step's terms are multiples of s_j s_jᵀ: the barrier's and a positive
                 // curvature into the block, a negative curvature kept apart.
-                let mut positive = match (barrier, s.bound_rows[j * nu + p.input]) {
+                let mut weight = match (barrier, s.bound_rows[j * nu + p.input]) {
                     (Some(w), Some((lo, hi))) => w[lo] + w[hi],
                     _ => 0.0,
                 };
-                let mut concave = 0.0;
+                let mut negative_weight = 0.0;
                 if c > 0.0 {
-                    positive += c;
+                    weight += c;
                 } else if c < 0.0 && !at_bound {
                     any_negative = true;
-                    concave = c;
+                    negative_weight = c;
                 }
-                if positive != 0.0 {
-                    add_outer(&mut ws.block, positive, &s.s_terms[j]);
-                }
-                if concave != 0.0 {
-                    add_outer(negative, concave, &s.s_terms[j]);
-                }
+                positive.push(weight);
+                concave.push(negative_weight);
+            }
+            s.outer_terms.add_to(&mut ws.block, positive);
+            if any_negative {
+                s.outer_terms.add_to(negative, concave);
             }
             if any_negative && barrier.is_some() && ws.exact_curvature {
                 linalg::axpy(1.0, negative.as_slice(), ws.block.as_mut_slice());
@@ -888,12 +897,51 @@ impl BarrierProblem for StagewiseSqp<'_> {
     }
 }
 
-/// `m += alpha · s sᵀ` for the sparse row `s` given by its nonzeros `(index, value)`.
-fn add_outer(m: &mut Mat, alpha: f64, terms: &[(usize, f64)]) {
-    for &(i, si) in terms {
-        let row = m.row_mut(i);
-        for &(k, sk) in terms {
-            row[k] += alpha * si * sk;
+/// The terms of `Σ_j c_j s_j s_jᵀ` (`s_j` the rows of the blocking matrix), entry by entry:
+/// each entry `(i, k)` of an `nb × nb` block with the steps `j` where both `s_ji` and `s_jk`
+/// are nonzero, in step order. [`OuterTerms::add_to`] adds the sum to a block one entry at a
+/// time, the entry kept in a register over the steps, where step by step each entry went
+/// through memory once per step; every entry sums the same terms in the same order, so the
+/// block is the same to the bit.
+#[derive(Clone, Debug, Default)]
+struct OuterTerms {
+    /// Per entry met: its index in the row-major block and the range of its terms.
+    entries: Vec<(usize, std::ops::Range<usize>)>,
+    /// `(j, s_ji, s_jk)`.
+    terms: Vec<(usize, f64, f64)>,
+}
+
+impl OuterTerms {
+    fn of(s_terms: &[Vec<(usize, f64)>], nb: usize) -> Self {
+        let mut per_entry: Vec<Vec<(usize, f64, f64)>> = vec![Vec::new(); nb * nb];
+        for (j, terms) in s_terms.iter().enumerate() {
+            for &(i, si) in terms {
+                for &(k, sk) in terms {
+                    per_entry[i * nb + k].push((j, si, sk));
+                }
+            }
+        }
+        let mut outer = OuterTerms::default();
+        for (entry, terms) in per_entry.into_iter().enumerate() {
+            if !terms.is_empty() {
+                let start = outer.terms.len();
+                outer.terms.extend(terms);
+                outer.entries.push((entry, start..outer.terms.len()));
+            }
+        }
+        outer
+    }
+
+    /// `m += Σ_j c_j s_j s_jᵀ` (a step with `c_j = 0` adds zeros: the block is the same as
+    /// without its terms, up to the sign of an entry that is zero).
+    fn add_to(&self, m: &mut Mat, c: &[f64]) {
+        let data = m.as_mut_slice();
+        for (entry, range) in &self.entries {
+            let mut sum = data[*entry];
+            for &(j, si, sk) in &self.terms[range.clone()] {
+                sum += c[j] * si * sk;
+            }
+            data[*entry] = sum;
         }
     }
 }

@@ -723,12 +723,18 @@ fn fill_aims(buf: &mut Vec<f64>, n_eq: usize, m: usize, aim: impl Fn(usize) -> f
 /// The longest step [`solve_from`] extrapolates to, in multiples of the Newton step.
 const MAX_EXTRAPOLATION: f64 = 10.0;
 
-/// The largest `α ≤ cap` with `v + α dv ≥ (1 − fraction) v`.
+/// The largest `α ≤ cap` with `v + α dv ≥ (1 − fraction) v`. Every entry gives a candidate
+/// (`∞` where `dv` does not decrease), without a branch per entry.
 fn to_boundary_within(v: &[f64], dv: &[f64], fraction: f64, cap: f64) -> f64 {
     v.iter()
         .zip(dv)
-        .filter(|(_, d)| **d < 0.0)
-        .map(|(v, d)| -fraction * v / d)
+        .map(|(v, &d)| {
+            if d < 0.0 {
+                -fraction * v / d
+            } else {
+                f64::INFINITY
+            }
+        })
         .fold(cap, f64::min)
 }
 
