@@ -902,7 +902,7 @@ impl BarrierProblem for StagewiseSqp<'_> {
 /// are nonzero, in step order. [`OuterTerms::add_to`] adds the sum to a block one entry at a
 /// time, the entry kept in a register over the steps, where step by step each entry went
 /// through memory once per step; every entry sums the same terms in the same order, so the
-/// block is the same to the bit.
+/// block is the one the step-by-step sum gives (a unit test below checks it to the bit).
 #[derive(Clone, Debug, Default)]
 struct OuterTerms {
     /// Per entry met: its index in the row-major block and the range of its terms.
@@ -966,5 +966,68 @@ fn keep_half_of_the_curvature(
     };
     if let Some(theta) = largest_fraction(accepts) {
         linalg::axpy(theta, negative.as_slice(), h.as_mut_slice());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `m += c_j s_j s_jᵀ` step by step, each term as `(c_j · s_ji) · s_jk`: the sum
+    /// [`OuterTerms`] reorders.
+    fn step_by_step(m: &mut Mat, c: &[f64], s_terms: &[Vec<(usize, f64)>]) {
+        for (j, terms) in s_terms.iter().enumerate() {
+            if c[j] == 0.0 {
+                continue;
+            }
+            for &(i, si) in terms {
+                for &(k, sk) in terms {
+                    m[(i, k)] += c[j] * si * sk;
+                }
+            }
+        }
+    }
+
+    /// On blocking rows of every shape (one nonzero, several, none) and weights that are zero
+    /// at some steps, the entry-by-entry sum is the step-by-step one to the bit.
+    #[test]
+    fn outer_terms_sum_as_step_by_step() {
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for (nb, np) in [(1, 3), (4, 24), (6, 24), (9, 48)] {
+            let mut s_terms: Vec<Vec<(usize, f64)>> = vec![Vec::new(); np];
+            for row in &mut s_terms {
+                for i in 0..nb {
+                    if next() < 0.5 {
+                        row.push((i, next() - 0.3));
+                    }
+                }
+            }
+            let c: Vec<f64> = (0..np)
+                .map(|_| {
+                    if next() < 0.2 {
+                        0.0
+                    } else {
+                        1e3 * (next() - 0.4)
+                    }
+                })
+                .collect();
+            let mut start = Mat::zeros(nb, nb);
+            start.as_mut_slice().iter_mut().for_each(|v| *v = next());
+            let (mut want, mut got) = (start.clone(), start);
+            step_by_step(&mut want, &c, &s_terms);
+            OuterTerms::of(&s_terms, nb).add_to(&mut got, &c);
+            let same = want
+                .as_slice()
+                .iter()
+                .zip(got.as_slice())
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(same, "nb {nb}, np {np}: {:?} against {:?}", got, want);
+        }
     }
 }

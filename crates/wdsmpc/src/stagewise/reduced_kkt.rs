@@ -132,7 +132,7 @@ struct Work {
     reduced_rhs: Vec<f64>,
     reduced_sol: Vec<f64>,
     per_block: Vec<f64>,
-    /// `a_r dx` per inequality row (`r − n_eq`), for the coupled rows.
+    /// `a_r dx` per inequality row (`r − n_eq`).
     row_products: Vec<f64>,
 }
 
