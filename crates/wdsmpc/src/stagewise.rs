@@ -750,9 +750,9 @@ impl StagewiseInstance {
                 positive.push(weight);
                 concave.push(negative_weight);
             }
-            s.outer_terms.add_to(&mut ws.block, positive);
+            s.outer_terms.add_to(ws.block.as_mut_slice(), positive);
             if any_negative {
-                s.outer_terms.add_to(negative, concave);
+                s.outer_terms.add_to(negative.as_mut_slice(), concave);
             }
             if any_negative && barrier.is_some() && ws.exact_curvature {
                 linalg::axpy(1.0, negative.as_slice(), ws.block.as_mut_slice());
@@ -897,9 +897,9 @@ impl BarrierProblem for StagewiseSqp<'_> {
     }
 }
 
-/// The terms of `Σ_j c_j s_j s_jᵀ` (`s_j` the rows of the blocking matrix), entry by entry:
-/// each entry `(i, k)` of an `nb × nb` block with the steps `j` where both `s_ji` and `s_jk`
-/// are nonzero, in step order. [`OuterTerms::add_to`] adds the sum to a block one entry at a
+/// The terms of `Σ_j c_j s_j s_jᵀ` (`s_j` the rows of the blocking matrix, or of its
+/// cumulative sums in the reduced Newton system), entry by entry: each entry `(i, k)` of an
+/// `nb × nb` block with the steps `j` where both `s_ji` and `s_jk` are nonzero, in step order. [`OuterTerms::add_to`] adds the sum to a block one entry at a
 /// time, the entry kept in a register over the steps, where step by step each entry went
 /// through memory once per step; every entry sums the same terms in the same order, so the
 /// block is the one the step-by-step sum gives (a unit test below checks it to the bit).
@@ -932,16 +932,16 @@ impl OuterTerms {
         outer
     }
 
-    /// `m += Σ_j c_j s_j s_jᵀ` (a step with `c_j = 0` adds zeros: the block is the same as
-    /// without its terms, up to the sign of an entry that is zero).
-    fn add_to(&self, m: &mut Mat, c: &[f64]) {
-        let data = m.as_mut_slice();
+    /// `block += Σ_j c_j s_j s_jᵀ` on the row-major `nb × nb` `block` (a step with `c_j = 0`
+    /// adds zeros: the block is the same as without its terms, up to the sign of an entry that
+    /// is zero).
+    fn add_to(&self, block: &mut [f64], c: &[f64]) {
         for (entry, range) in &self.entries {
-            let mut sum = data[*entry];
+            let mut sum = block[*entry];
             for &(j, si, sk) in &self.terms[range.clone()] {
                 sum += c[j] * si * sk;
             }
-            data[*entry] = sum;
+            block[*entry] = sum;
         }
     }
 }
@@ -1021,7 +1021,7 @@ mod tests {
             start.as_mut_slice().iter_mut().for_each(|v| *v = next());
             let (mut want, mut got) = (start.clone(), start);
             step_by_step(&mut want, &c, &s_terms);
-            OuterTerms::of(&s_terms, nb).add_to(&mut got, &c);
+            OuterTerms::of(&s_terms, nb).add_to(got.as_mut_slice(), &c);
             let same = want
                 .as_slice()
                 .iter()

@@ -40,7 +40,7 @@
 
 use std::collections::HashMap;
 
-use super::{Row, StagewiseStructure};
+use super::{OuterTerms, Row, StagewiseStructure};
 use crate::linalg;
 use crate::solver::interior_point::NewtonSystem;
 use crate::solver::qp::{Constraints, RowMajor};
@@ -106,8 +106,8 @@ pub struct ReducedKkt {
     slack_inverse: Vec<[f64; 4]>,
     /// `C_j` (np × nb, row-major).
     cumulative: Vec<f64>,
-    /// Per step `j`, the nonzeros `(i, C_j[i])` of `C_j` in column order.
-    cumulative_terms: Vec<Vec<(usize, f64)>>,
+    /// The terms of `Σ_j h̃_j C_jᵀ C_j` entry by entry, over the nonzeros of each `C_j`.
+    cumulative_outer: OuterTerms,
     /// Per tank, the free actuators feeding it and their `F` coefficient.
     feeds: Vec<Vec<(usize, f64)>>,
     /// Per tank, where `F_tF_tᵀ ⊗ M_t` goes in the reduced matrix.
@@ -116,8 +116,9 @@ pub struct ReducedKkt {
     /// below the diagonal), row-major.
     actuator_slots: Vec<usize>,
     reduced_values: Vec<f64>,
-    /// `M_t` of one tank at a time.
+    /// `M_t` of one tank at a time, and that tank's `h̃` step by step.
     m_t: Vec<f64>,
+    tank_curvature: Vec<f64>,
     reduced: SparseKkt,
     /// Buffers of one solve.
     work: Work,
@@ -211,7 +212,7 @@ impl ReducedKkt {
                 cumulative[j * nb + i] += v;
             }
         }
-        let cumulative_terms = cumulative
+        let cumulative_terms: Vec<Vec<(usize, f64)>> = cumulative
             .chunks(nb)
             .map(|c| {
                 c.iter()
@@ -341,12 +342,13 @@ impl ReducedKkt {
             curvature: vec![0.0; np * nt],
             slack_inverse: vec![[0.0; 4]; np * nt],
             cumulative,
-            cumulative_terms,
+            cumulative_outer: OuterTerms::of(&cumulative_terms, nb),
             feeds,
             tank_terms,
             actuator_slots,
             reduced_values,
             m_t: vec![0.0; nb * nb],
+            tank_curvature: Vec::with_capacity(np),
             reduced,
             work: Work::default(),
         }
@@ -525,7 +527,7 @@ impl ReducedKkt {
     /// Step 3 of the factorisation: the reduced matrix, `B̂_bb` plus each tank's
     /// `F_tF_tᵀ ⊗ M_t`.
     fn assemble_reduced(&mut self) {
-        let (nb, nt) = (self.nb, self.nt);
+        let nt = self.nt;
         self.reduced_values.fill(0.0);
         for (&slot, &value) in self.actuator_slots.iter().zip(&self.blocks) {
             if slot != NONE {
@@ -535,16 +537,12 @@ impl ReducedKkt {
         for t in (0..nt).filter(|&t| !self.tank_terms[t].is_empty()) {
             // `M_t = Σ_j h̃_{j,t} C_jᵀ C_j`, over the nonzeros of each `C_j` (the terms left out
             // are exact zeros).
+            self.tank_curvature.clear();
+            self.tank_curvature
+                .extend(self.curvature.iter().skip(t).step_by(nt).copied());
             self.m_t.fill(0.0);
-            for (j, c) in self.cumulative_terms.iter().enumerate() {
-                let h = self.curvature[j * nt + t];
-                for &(i, ci) in c {
-                    let (a, row) = (h * ci, &mut self.m_t[i * nb..(i + 1) * nb]);
-                    for &(k, ck) in c {
-                        row[k] += a * ck;
-                    }
-                }
-            }
+            self.cumulative_outer
+                .add_to(&mut self.m_t, &self.tank_curvature);
             for term in &self.tank_terms[t] {
                 self.reduced_values[term.slot] += term.coefficient * self.m_t[term.ik];
             }
