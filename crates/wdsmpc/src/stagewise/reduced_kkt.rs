@@ -71,6 +71,57 @@ struct TankTerm {
     ik: usize,
 }
 
+/// The six inequality rows of one step and tank, on its level `y` and its band slacks `ξ_lo`,
+/// `ξ_hi` alone: the level's upper and lower bound (`[y]`, `[y]`), the lower and upper band
+/// (`[y, ξ_lo]`, `[y, ξ_hi]`) and the slacks' bounds (`[ξ_lo]`, `[ξ_hi]`). A solve adds their
+/// right-hand sides and computes their products `a_r dx` from these entries, the same sums in
+/// the same order as over the rows (for each column, its rows in row order).
+#[derive(Clone, Copy, Debug)]
+struct StageRows {
+    /// Row indices, in the order above.
+    rows: [usize; 6],
+    /// The rows' entries in the order above: `y`, `y`, `y` and `ξ_lo`, `y` and `ξ_hi`, `ξ_lo`,
+    /// `ξ_hi`.
+    entries: [f64; 8],
+}
+
+impl StageRows {
+    /// The rows of step and tank `k` (columns `[y, lo, hi]`), checked against the layout the
+    /// structure builds: four level and band rows per step and tank from `first`, then one
+    /// `ξ ≥ 0` row per slack column, lower slacks first (`stages` steps and tanks in all).
+    fn of(rows: &RowMajor, first: usize, stages: usize, k: usize, cols: [usize; 3]) -> Self {
+        let [y, lo, hi] = cols;
+        let level = first + 4 * k;
+        let slack = first + 4 * stages;
+        let indices = [
+            level,
+            level + 1,
+            level + 2,
+            level + 3,
+            slack + k,
+            slack + stages + k,
+        ];
+        let patterns: [&[usize]; 6] = [&[y], &[y], &[y, lo], &[y, hi], &[lo], &[hi]];
+        let mut entries = [0.0; 8];
+        let mut next = 0;
+        for (&r, pattern) in indices.iter().zip(patterns) {
+            let (row_cols, row_vals) = rows.row(r);
+            assert_eq!(row_cols, pattern, "stage-wise row layout: row {r}");
+            entries[next..next + row_vals.len()].copy_from_slice(row_vals);
+            next += row_vals.len();
+        }
+        StageRows {
+            rows: indices,
+            entries,
+        }
+    }
+}
+
+/// `a_r x` over a row's products `v_i x_i`, summed as [`RowMajor::entries_dot`] sums them.
+fn row_sum<const N: usize>(products: [f64; N]) -> f64 {
+    products.into_iter().sum()
+}
+
 /// No slot: an entry below the diagonal of a block, kept once above it.
 const NONE: usize = usize::MAX;
 
@@ -94,6 +145,11 @@ pub struct ReducedKkt {
     /// Per step and tank (step-major), the columns of its level and its lower and upper band
     /// slack (the structure's `y_col` and `slack_col`).
     stage_cols: Vec<[usize; 3]>,
+    /// Per step and tank (step-major), its six inequality rows, which a solve handles in its
+    /// pass over the steps and tanks; the rows before `first_stage_row` (the input bounds) go
+    /// through the generic passes over the rows.
+    stage_rows: Vec<StageRows>,
+    first_stage_row: usize,
     /// Per entry of the Hessian's pattern, its slot in `blocks` and its mirror's (or `NONE`).
     p_slots: Vec<[usize; 2]>,
     /// Per inequality row `r`, the slots and coefficient products `v_i v_k` of its term
@@ -179,6 +235,25 @@ impl ReducedKkt {
         // The elimination rests on the structure's layout: the balance rows, then the dynamics
         // rows step by step, and every inequality row and Hessian entry within one group.
         assert_eq!(n_eq, n_balance + np * nt, "stage-wise row layout");
+        // The level, band and slack rows come last, after the input bounds, which lie on the
+        // blocked quantities alone.
+        let first_stage_row = s
+            .rows
+            .iter()
+            .position(|r| matches!(r, Row::LevelUpper { .. }))
+            .unwrap_or(rows.n_rows());
+        assert_eq!(
+            first_stage_row + 6 * np * nt,
+            rows.n_rows(),
+            "stage-wise row layout"
+        );
+        assert!(
+            (n_eq..first_stage_row).all(|r| rows.row(r).0.iter().all(|&c| c < n_b)),
+            "stage-wise row layout: an input bound off the blocked quantities"
+        );
+        let stage_rows: Vec<StageRows> = (0..np * nt)
+            .map(|k| StageRows::of(&rows, first_stage_row, np * nt, k, stage_cols[k]))
+            .collect();
         let same_group = |c1: usize, c2: usize| places[c1].offset == places[c2].offset;
         let mut p_slots = Vec::with_capacity(s.p_rowval.len());
         for c in 0..n {
@@ -335,6 +410,8 @@ impl ReducedKkt {
             blocks: vec![0.0; stage_offset + 9 * np * nt],
             stage_offset,
             stage_cols,
+            stage_rows,
+            first_stage_row,
             p_slots,
             pair_start,
             pair_slot,
@@ -364,6 +441,68 @@ impl ReducedKkt {
         self.stage_offset + 9 * (j * self.nt + t)
     }
 
+    /// Step 1 for the rows of step and tank `k`: `[r_y, r_lo, r_hi]` (the right-hand side of its
+    /// level and slacks) with each coupled row's `a_r rhs_r / D_r` added, row by row.
+    fn stage_rhs(&self, k: usize, rhs: &[f64], [mut ry, mut lo, mut hi]: [f64; 3]) -> [f64; 3] {
+        let StageRows { rows, entries: e } = &self.stage_rows[k];
+        let scale = |q: usize| {
+            let t = self.terms[rows[q]];
+            t.coupled.then(|| rhs[self.n + rows[q]] / t.diagonal)
+        };
+        if let Some(s) = scale(0) {
+            ry += e[0] * s;
+        }
+        if let Some(s) = scale(1) {
+            ry += e[1] * s;
+        }
+        if let Some(s) = scale(2) {
+            ry += e[2] * s;
+            lo += e[3] * s;
+        }
+        if let Some(s) = scale(3) {
+            ry += e[4] * s;
+            hi += e[5] * s;
+        }
+        if let Some(s) = scale(4) {
+            lo += e[6] * s;
+        }
+        if let Some(s) = scale(5) {
+            hi += e[7] * s;
+        }
+        [ry, lo, hi]
+    }
+
+    /// Step 1 back for the rows of step and tank `k` at its solved `[dy, dξ_lo, dξ_hi]`: each
+    /// row's product `a_r dx` into `products` (indexed `r − n_eq`) and its multiplier into
+    /// `sol`.
+    fn stage_rows_back(
+        &self,
+        k: usize,
+        rhs: &[f64],
+        [dy, lo, hi]: [f64; 3],
+        sol: &mut [f64],
+        products: &mut [f64],
+    ) {
+        let StageRows { rows, entries: e } = &self.stage_rows[k];
+        let row_products = [
+            row_sum([e[0] * dy]),
+            row_sum([e[1] * dy]),
+            row_sum([e[2] * dy, e[3] * lo]),
+            row_sum([e[4] * dy, e[5] * hi]),
+            row_sum([e[6] * lo]),
+            row_sum([e[7] * hi]),
+        ];
+        for (&r, product) in rows.iter().zip(row_products) {
+            let (t, rhs_r) = (self.terms[r], rhs[self.n + r]);
+            products[r - self.n_eq] = product;
+            sol[self.n + r] = if t.coupled {
+                (product - rhs_r) / t.diagonal
+            } else {
+                -rhs_r / t.diagonal
+            };
+        }
+    }
+
     /// One solve through the elimination into `sol`.
     fn solve_once(&mut self, rhs: &[f64], sol: &mut [f64]) {
         let (n, nb, nu, np, nt) = (self.n, self.nb, self.nu, self.np, self.nt);
@@ -379,10 +518,12 @@ impl ReducedKkt {
                 .zip(start[n_eq..].windows(2))
                 .map(|((t, &rhs_r), range)| (t, rhs_r, range[0]..range[1]))
         };
-        // Step 1: the inequality rows' right-hand sides move into the x block.
+        // Step 1: the inequality rows' right-hand sides move into the x block; here the input
+        // bounds', in the pass over the steps and tanks below their own rows'.
         w.rx.clear();
         w.rx.extend_from_slice(&rhs[..n]);
-        for (t, rhs_r, range) in inequalities() {
+        let n_generic = self.first_stage_row - n_eq;
+        for (t, rhs_r, range) in inequalities().take(n_generic) {
             if t.coupled {
                 let scale = rhs_r / t.diagonal;
                 for (&c, v) in col[range.clone()].iter().zip(&val[range]) {
@@ -398,14 +539,17 @@ impl ReducedKkt {
             for t in 0..nt {
                 let (g, k) = (self.stage_block(j, t), j * nt + t);
                 let [y, lower, upper] = self.stage_cols[k];
+                let [ry, r_lower, r_upper] =
+                    self.stage_rhs(k, rhs, [w.rx[y], w.rx[lower], w.rx[upper]]);
+                (w.rx[y], w.rx[lower], w.rx[upper]) = (ry, r_lower, r_upper);
                 let inv = self.slack_inverse[k];
-                let rs = [w.rx[lower], w.rx[upper]];
+                let rs = [r_lower, r_upper];
                 let solved = [
                     inv[0] * rs[0] + inv[1] * rs[1],
                     inv[2] * rs[0] + inv[3] * rs[1],
                 ];
                 let (yl, yh) = (self.blocks[g + 1], self.blocks[g + 2]);
-                w.r_tilde[k] = w.rx[y] - yl * solved[0] - yh * solved[1];
+                w.r_tilde[k] = ry - yl * solved[0] - yh * solved[1];
                 let before = if j > 0 { w.rd[k - nt] } else { 0.0 };
                 w.rd[k] = before + rhs[n + self.n_balance + k];
             }
@@ -438,7 +582,9 @@ impl ReducedKkt {
             sol.fill(f64::NAN);
         }
         // Back: each level from db, the slacks from the level, the dynamics multipliers by a
-        // backward sum over the steps.
+        // backward sum over the steps; and the level, band and slack rows' products and
+        // multipliers.
+        w.row_products.resize(self.rows.n_rows() - n_eq, f64::NAN);
         for (t, feeds) in self.feeds.iter().enumerate() {
             w.per_block.fill(0.0);
             for &(a, fa) in feeds {
@@ -461,15 +607,22 @@ impl ReducedKkt {
                 sol[y] = dy;
                 sol[lower] = inv[0] * rs[0] + inv[1] * rs[1];
                 sol[upper] = inv[2] * rs[0] + inv[3] * rs[1];
+                self.stage_rows_back(
+                    k,
+                    rhs,
+                    [dy, sol[lower], sol[upper]],
+                    sol,
+                    &mut w.row_products,
+                );
                 let lambda = w.r_tilde[k] - self.curvature[k] * dy + lambda_next;
                 sol[n + self.n_balance + k] = lambda;
                 lambda_next = lambda;
             }
         }
-        // Step 1 back: the inequality rows' products `a_r dx` and multipliers.
-        w.row_products.resize(self.rows.n_rows() - n_eq, f64::NAN);
+        // Step 1 back: the input bounds' products `a_r dx` and multipliers.
         let (x, multipliers) = sol.split_at_mut(n);
         for (((t, rhs_r, range), product), multiplier) in inequalities()
+            .take(n_generic)
             .zip(w.row_products.iter_mut())
             .zip(&mut multipliers[n_eq..])
         {
