@@ -12,7 +12,9 @@
 //!    `a_r rhs_r / D_r` to the right-hand side. Every inequality row lies within one *group* of
 //!    variables: the `b` entries of one actuator (input bounds), or the level and the two band
 //!    slacks of one tank after one step (level bounds, bands, `ξ ≥ 0`). The objective's Hessian
-//!    is block-diagonal over the same groups, so the eliminated Hessian `B̂` is too.
+//!    is block-diagonal over the same groups, so the eliminated Hessian `B̂` is too. A solve
+//!    handles the six rows of each step and tank where it passes over the steps and tanks, and
+//!    the input bounds in passes over the rows.
 //! 2. **Band slacks.** Within a step–tank group, the slacks `ξ` are eliminated by the Schur
 //!    complement of their 2 × 2 block: a scalar curvature `h̃` on the level's step and a
 //!    right-hand side `r̃`.
