@@ -73,50 +73,39 @@ struct TankTerm {
     ik: usize,
 }
 
-/// The six inequality rows of one step and tank, on its level `y` and its band slacks `ξ_lo`,
-/// `ξ_hi` alone: the level's upper and lower bound (`[y]`, `[y]`), the lower and upper band
-/// (`[y, ξ_lo]`, `[y, ξ_hi]`) and the slacks' bounds (`[ξ_lo]`, `[ξ_hi]`). A solve adds their
-/// right-hand sides and computes their products `a_r dx` from these entries, the same sums in
-/// the same order as over the rows (for each column, its rows in row order).
-#[derive(Clone, Copy, Debug)]
-struct StageRows {
-    /// Row indices, in the order above.
-    rows: [usize; 6],
-    /// The rows' entries in the order above: `y`, `y`, `y` and `ξ_lo`, `y` and `ξ_hi`, `ξ_lo`,
-    /// `ξ_hi`.
-    entries: [f64; 8],
-}
-
-impl StageRows {
-    /// The rows of step and tank `k` (columns `[y, lo, hi]`), checked against the layout the
-    /// structure builds: four level and band rows per step and tank from `first`, then one
-    /// `ξ ≥ 0` row per slack column, lower slacks first (`stages` steps and tanks in all).
-    fn of(rows: &RowMajor, first: usize, stages: usize, k: usize, cols: [usize; 3]) -> Self {
-        let [y, lo, hi] = cols;
-        let level = first + 4 * k;
-        let slack = first + 4 * stages;
-        let indices = [
-            level,
-            level + 1,
-            level + 2,
-            level + 3,
-            slack + k,
-            slack + stages + k,
-        ];
-        let patterns: [&[usize]; 6] = [&[y], &[y], &[y, lo], &[y, hi], &[lo], &[hi]];
-        let mut entries = [0.0; 8];
-        let mut next = 0;
-        for (&r, pattern) in indices.iter().zip(patterns) {
-            let (row_cols, row_vals) = rows.row(r);
-            assert_eq!(row_cols, pattern, "stage-wise row layout: row {r}");
-            entries[next..next + row_vals.len()].copy_from_slice(row_vals);
-            next += row_vals.len();
-        }
-        StageRows {
-            rows: indices,
-            entries,
-        }
+/// The entries of the six inequality rows of step and tank `k`, which lie on its level `y` and
+/// its band slacks `ξ_lo`, `ξ_hi` alone: the level's upper and lower bound (`[y]`, `[y]`), the
+/// lower and upper band (`[y, ξ_lo]`, `[y, ξ_hi]`) and the slacks' bounds (`[ξ_lo]`, `[ξ_hi]`),
+/// in that order. The rows are checked against the layout the structure builds: four level and
+/// band rows per step and tank from row `first`, then one `ξ ≥ 0` row per slack column, the
+/// lower slacks' first (`stages` steps and tanks in all); `cols` is `[y, ξ_lo, ξ_hi]`.
+fn stage_entries(
+    rows: &RowMajor,
+    first: usize,
+    stages: usize,
+    k: usize,
+    cols: [usize; 3],
+) -> [f64; 8] {
+    let [y, lo, hi] = cols;
+    let (level, slack) = (first + 4 * k, first + 4 * stages);
+    let indices = [
+        level,
+        level + 1,
+        level + 2,
+        level + 3,
+        slack + k,
+        slack + stages + k,
+    ];
+    let patterns: [&[usize]; 6] = [&[y], &[y], &[y, lo], &[y, hi], &[lo], &[hi]];
+    let mut entries = [0.0; 8];
+    let mut next = 0;
+    for (r, pattern) in indices.into_iter().zip(patterns) {
+        let (row_cols, row_vals) = rows.row(r);
+        assert_eq!(row_cols, pattern, "stage-wise row layout: row {r}");
+        entries[next..next + row_vals.len()].copy_from_slice(row_vals);
+        next += row_vals.len();
     }
+    entries
 }
 
 /// `a_r x` over a row's products `v_i x_i`, summed as [`RowMajor::entries_dot`] sums them.
@@ -147,10 +136,10 @@ pub struct ReducedKkt {
     /// Per step and tank (step-major), the columns of its level and its lower and upper band
     /// slack (the structure's `y_col` and `slack_col`).
     stage_cols: Vec<[usize; 3]>,
-    /// Per step and tank (step-major), its six inequality rows, which a solve handles in its
-    /// pass over the steps and tanks; the rows before `first_stage_row` (the input bounds) go
-    /// through the generic passes over the rows.
-    stage_rows: Vec<StageRows>,
+    /// Per step and tank (step-major), the entries of its six inequality rows
+    /// ([`stage_entries`]), which a solve handles in passes over the steps and tanks; the rows
+    /// before `first_stage_row` (the input bounds) go through the passes over the rows.
+    stage_entries: Vec<[f64; 8]>,
     first_stage_row: usize,
     /// Per entry of the Hessian's pattern, its slot in `blocks` and its mirror's (or `NONE`).
     p_slots: Vec<[usize; 2]>,
@@ -253,8 +242,15 @@ impl ReducedKkt {
             (n_eq..first_stage_row).all(|r| rows.row(r).0.iter().all(|&c| c < n_b)),
             "stage-wise row layout: an input bound off the blocked quantities"
         );
-        let stage_rows: Vec<StageRows> = (0..np * nt)
-            .map(|k| StageRows::of(&rows, first_stage_row, np * nt, k, stage_cols[k]))
+        // The levels, then the lower and then the upper band slacks, each step-major, last.
+        let stages = np * nt;
+        assert!(
+            (0..stages).all(|k| stage_cols[k] == [n_b + k, n_b + stages + k, n_b + 2 * stages + k])
+                && n == n_b + 3 * stages,
+            "stage-wise column layout"
+        );
+        let stage_entries: Vec<[f64; 8]> = (0..stages)
+            .map(|k| stage_entries(&rows, first_stage_row, stages, k, stage_cols[k]))
             .collect();
         let same_group = |c1: usize, c2: usize| places[c1].offset == places[c2].offset;
         let mut p_slots = Vec::with_capacity(s.p_rowval.len());
@@ -412,7 +408,7 @@ impl ReducedKkt {
             blocks: vec![0.0; stage_offset + 9 * np * nt],
             stage_offset,
             stage_cols,
-            stage_rows,
+            stage_entries,
             first_stage_row,
             p_slots,
             pair_start,
@@ -443,65 +439,108 @@ impl ReducedKkt {
         self.stage_offset + 9 * (j * self.nt + t)
     }
 
-    /// Step 1 for the rows of step and tank `k`: `[r_y, r_lo, r_hi]` (the right-hand side of its
-    /// level and slacks) with each coupled row's `a_r rhs_r / D_r` added, row by row.
-    fn stage_rhs(&self, k: usize, rhs: &[f64], [mut ry, mut lo, mut hi]: [f64; 3]) -> [f64; 3] {
-        let StageRows { rows, entries: e } = &self.stage_rows[k];
-        let scale = |q: usize| {
-            let t = self.terms[rows[q]];
-            t.coupled.then(|| rhs[self.n + rows[q]] / t.diagonal)
+    /// Step 1 for the level, band and slack rows, in a pass over the steps and tanks: each
+    /// coupled row's `a_r rhs_r / D_r` added to `rx` on its level and slacks (for each column,
+    /// its rows in row order, as a pass over the rows adds them).
+    fn stage_rows_forward(&self, rhs: &[f64], rx: &mut [f64]) {
+        let (n, stages) = (self.n, self.stage_entries.len());
+        let (level, slack) = (self.first_stage_row, self.first_stage_row + 4 * stages);
+        let scaled = |t: &RowTerm, r: &f64| t.coupled.then(|| r / t.diagonal);
+        let (ry, rest) = rx[n - 3 * stages..].split_at_mut(stages);
+        let (rlo, rhi) = rest.split_at_mut(stages);
+        let level_rows = self.terms[level..slack]
+            .chunks_exact(4)
+            .zip(rhs[n + level..n + slack].chunks_exact(4));
+        let slack_rows = |side: usize| {
+            let range = slack + side * stages..slack + (side + 1) * stages;
+            self.terms[range.clone()]
+                .iter()
+                .zip(&rhs[n + range.start..n + range.end])
         };
-        if let Some(s) = scale(0) {
-            ry += e[0] * s;
+        for (((((terms, rhs4), (tl, rl)), (th, rh)), e), (y, (lo, hi))) in level_rows
+            .zip(slack_rows(0))
+            .zip(slack_rows(1))
+            .zip(&self.stage_entries)
+            .zip(ry.iter_mut().zip(rlo.iter_mut().zip(rhi.iter_mut())))
+        {
+            if let Some(s) = scaled(&terms[0], &rhs4[0]) {
+                *y += e[0] * s;
+            }
+            if let Some(s) = scaled(&terms[1], &rhs4[1]) {
+                *y += e[1] * s;
+            }
+            if let Some(s) = scaled(&terms[2], &rhs4[2]) {
+                *y += e[2] * s;
+                *lo += e[3] * s;
+            }
+            if let Some(s) = scaled(&terms[3], &rhs4[3]) {
+                *y += e[4] * s;
+                *hi += e[5] * s;
+            }
+            if let Some(s) = scaled(tl, rl) {
+                *lo += e[6] * s;
+            }
+            if let Some(s) = scaled(th, rh) {
+                *hi += e[7] * s;
+            }
         }
-        if let Some(s) = scale(1) {
-            ry += e[1] * s;
-        }
-        if let Some(s) = scale(2) {
-            ry += e[2] * s;
-            lo += e[3] * s;
-        }
-        if let Some(s) = scale(3) {
-            ry += e[4] * s;
-            hi += e[5] * s;
-        }
-        if let Some(s) = scale(4) {
-            lo += e[6] * s;
-        }
-        if let Some(s) = scale(5) {
-            hi += e[7] * s;
-        }
-        [ry, lo, hi]
     }
 
-    /// Step 1 back for the rows of step and tank `k` at its solved `[dy, dξ_lo, dξ_hi]`: each
-    /// row's product `a_r dx` into `products` (indexed `r − n_eq`) and its multiplier into
-    /// `sol`.
-    fn stage_rows_back(
-        &self,
-        k: usize,
-        rhs: &[f64],
-        [dy, lo, hi]: [f64; 3],
-        sol: &mut [f64],
-        products: &mut [f64],
-    ) {
-        let StageRows { rows, entries: e } = &self.stage_rows[k];
-        let row_products = [
-            row_sum([e[0] * dy]),
-            row_sum([e[1] * dy]),
-            row_sum([e[2] * dy, e[3] * lo]),
-            row_sum([e[4] * dy, e[5] * hi]),
-            row_sum([e[6] * lo]),
-            row_sum([e[7] * hi]),
-        ];
-        for (&r, product) in rows.iter().zip(row_products) {
-            let (t, rhs_r) = (self.terms[r], rhs[self.n + r]);
-            products[r - self.n_eq] = product;
-            sol[self.n + r] = if t.coupled {
+    /// Step 1 back for the level, band and slack rows, in a pass over the steps and tanks at the
+    /// solved levels and slacks in `sol`: each row's product `a_r dx` into `products` (indexed
+    /// `r − n_eq`) and its multiplier into `sol`.
+    fn stage_rows_back(&self, rhs: &[f64], sol: &mut [f64], products: &mut [f64]) {
+        let (n, stages) = (self.n, self.stage_entries.len());
+        let (level, slack) = (self.first_stage_row, self.first_stage_row + 4 * stages);
+        let (x, multipliers) = sol.split_at_mut(n);
+        let (y, rest) = x[n - 3 * stages..].split_at(stages);
+        let (lo, hi) = rest.split_at(stages);
+        let (level_products, slack_products) =
+            products[level - self.n_eq..].split_at_mut(4 * stages);
+        let (level_multipliers, slack_multipliers) = multipliers[level..].split_at_mut(4 * stages);
+        let multiplier = |t: &RowTerm, product: f64, rhs_r: f64| {
+            if t.coupled {
                 (product - rhs_r) / t.diagonal
             } else {
                 -rhs_r / t.diagonal
-            };
+            }
+        };
+        // The level and band rows, four per step and tank.
+        for ((((e, (&y, (&lo, &hi))), p4), m4), (terms, rhs4)) in self
+            .stage_entries
+            .iter()
+            .zip(y.iter().zip(lo.iter().zip(hi)))
+            .zip(level_products.chunks_exact_mut(4))
+            .zip(level_multipliers.chunks_exact_mut(4))
+            .zip(
+                self.terms[level..slack]
+                    .chunks_exact(4)
+                    .zip(rhs[n + level..n + slack].chunks_exact(4)),
+            )
+        {
+            let row_products = [
+                row_sum([e[0] * y]),
+                row_sum([e[1] * y]),
+                row_sum([e[2] * y, e[3] * lo]),
+                row_sum([e[4] * y, e[5] * hi]),
+            ];
+            for q in 0..4 {
+                p4[q] = row_products[q];
+                m4[q] = multiplier(&terms[q], row_products[q], rhs4[q]);
+            }
+        }
+        // The slacks' rows, the lower slacks' first.
+        let slack_values = lo.iter().zip(self.stage_entries.iter().map(|e| e[6]));
+        let slack_values =
+            slack_values.chain(hi.iter().zip(self.stage_entries.iter().map(|e| e[7])));
+        for ((((&v, entry), p), m), (t, &rhs_r)) in slack_values
+            .zip(slack_products.iter_mut())
+            .zip(slack_multipliers.iter_mut())
+            .zip(self.terms[slack..].iter().zip(&rhs[n + slack..]))
+        {
+            let product = row_sum([entry * v]);
+            *p = product;
+            *m = multiplier(t, product, rhs_r);
         }
     }
 
@@ -520,8 +559,9 @@ impl ReducedKkt {
                 .zip(start[n_eq..].windows(2))
                 .map(|((t, &rhs_r), range)| (t, rhs_r, range[0]..range[1]))
         };
-        // Step 1: the inequality rows' right-hand sides move into the x block; here the input
-        // bounds', in the pass over the steps and tanks below their own rows'.
+        // Step 1: the inequality rows' right-hand sides move into the x block, the input bounds'
+        // in a pass over the rows, the level, band and slack rows' in one over the steps and
+        // tanks.
         w.rx.clear();
         w.rx.extend_from_slice(&rhs[..n]);
         let n_generic = self.first_stage_row - n_eq;
@@ -533,6 +573,7 @@ impl ReducedKkt {
                 }
             }
         }
+        self.stage_rows_forward(rhs, &mut w.rx);
         // Step 2: r̃ = r_y − G_yξ G_ξξ⁻¹ r_ξ per step and tank; step 3: RD_j, the dynamics
         // rows' right-hand sides summed up to step j.
         w.r_tilde.resize(np * nt, 0.0);
@@ -541,17 +582,14 @@ impl ReducedKkt {
             for t in 0..nt {
                 let (g, k) = (self.stage_block(j, t), j * nt + t);
                 let [y, lower, upper] = self.stage_cols[k];
-                let [ry, r_lower, r_upper] =
-                    self.stage_rhs(k, rhs, [w.rx[y], w.rx[lower], w.rx[upper]]);
-                (w.rx[y], w.rx[lower], w.rx[upper]) = (ry, r_lower, r_upper);
                 let inv = self.slack_inverse[k];
-                let rs = [r_lower, r_upper];
+                let rs = [w.rx[lower], w.rx[upper]];
                 let solved = [
                     inv[0] * rs[0] + inv[1] * rs[1],
                     inv[2] * rs[0] + inv[3] * rs[1],
                 ];
                 let (yl, yh) = (self.blocks[g + 1], self.blocks[g + 2]);
-                w.r_tilde[k] = ry - yl * solved[0] - yh * solved[1];
+                w.r_tilde[k] = w.rx[y] - yl * solved[0] - yh * solved[1];
                 let before = if j > 0 { w.rd[k - nt] } else { 0.0 };
                 w.rd[k] = before + rhs[n + self.n_balance + k];
             }
@@ -584,9 +622,7 @@ impl ReducedKkt {
             sol.fill(f64::NAN);
         }
         // Back: each level from db, the slacks from the level, the dynamics multipliers by a
-        // backward sum over the steps; and the level, band and slack rows' products and
-        // multipliers.
-        w.row_products.resize(self.rows.n_rows() - n_eq, f64::NAN);
+        // backward sum over the steps.
         for (t, feeds) in self.feeds.iter().enumerate() {
             w.per_block.fill(0.0);
             for &(a, fa) in feeds {
@@ -609,19 +645,15 @@ impl ReducedKkt {
                 sol[y] = dy;
                 sol[lower] = inv[0] * rs[0] + inv[1] * rs[1];
                 sol[upper] = inv[2] * rs[0] + inv[3] * rs[1];
-                self.stage_rows_back(
-                    k,
-                    rhs,
-                    [dy, sol[lower], sol[upper]],
-                    sol,
-                    &mut w.row_products,
-                );
                 let lambda = w.r_tilde[k] - self.curvature[k] * dy + lambda_next;
                 sol[n + self.n_balance + k] = lambda;
                 lambda_next = lambda;
             }
         }
-        // Step 1 back: the input bounds' products `a_r dx` and multipliers.
+        // Step 1 back: the inequality rows' products `a_r dx` and multipliers, the level, band and
+        // slack rows' in a pass over the steps and tanks, then the input bounds'.
+        w.row_products.resize(self.rows.n_rows() - n_eq, f64::NAN);
+        self.stage_rows_back(rhs, sol, &mut w.row_products);
         let (x, multipliers) = sol.split_at_mut(n);
         for (((t, rhs_r, range), product), multiplier) in inequalities()
             .take(n_generic)
