@@ -108,6 +108,22 @@ fn stage_entries(
     entries
 }
 
+/// A coupled row's right-hand side over its diagonal, `rhs_r / D_r`, which step 1 carries into
+/// the `x` block along `a_r`; `None` for a row left out of the system.
+fn carried(t: &RowTerm, rhs_r: f64) -> Option<f64> {
+    t.coupled.then(|| rhs_r / t.diagonal)
+}
+
+/// A row's multiplier from its product `a_r dx`: `(a_r dx − rhs_r) / D_r` for a coupled row,
+/// `−rhs_r / D_r` for one left out.
+fn multiplier_of(t: &RowTerm, product: f64, rhs_r: f64) -> f64 {
+    if t.coupled {
+        (product - rhs_r) / t.diagonal
+    } else {
+        -rhs_r / t.diagonal
+    }
+}
+
 /// `a_r x` over a row's products `v_i x_i`, summed as [`RowMajor::entries_dot`] sums them.
 fn row_sum<const N: usize>(products: [f64; N]) -> f64 {
     products.into_iter().sum()
@@ -445,7 +461,7 @@ impl ReducedKkt {
     fn stage_rows_forward(&self, rhs: &[f64], rx: &mut [f64]) {
         let (n, stages) = (self.n, self.stage_entries.len());
         let (level, slack) = (self.first_stage_row, self.first_stage_row + 4 * stages);
-        let scaled = |t: &RowTerm, r: &f64| t.coupled.then(|| r / t.diagonal);
+        let scaled = |t: &RowTerm, r: &f64| carried(t, *r);
         let (ry, rest) = rx[n - 3 * stages..].split_at_mut(stages);
         let (rlo, rhi) = rest.split_at_mut(stages);
         let level_rows = self.terms[level..slack]
@@ -498,13 +514,6 @@ impl ReducedKkt {
         let (level_products, slack_products) =
             products[level - self.n_eq..].split_at_mut(4 * stages);
         let (level_multipliers, slack_multipliers) = multipliers[level..].split_at_mut(4 * stages);
-        let multiplier = |t: &RowTerm, product: f64, rhs_r: f64| {
-            if t.coupled {
-                (product - rhs_r) / t.diagonal
-            } else {
-                -rhs_r / t.diagonal
-            }
-        };
         // The level and band rows, four per step and tank.
         for ((((e, (&y, (&lo, &hi))), p4), m4), (terms, rhs4)) in self
             .stage_entries
@@ -526,7 +535,7 @@ impl ReducedKkt {
             ];
             for q in 0..4 {
                 p4[q] = row_products[q];
-                m4[q] = multiplier(&terms[q], row_products[q], rhs4[q]);
+                m4[q] = multiplier_of(&terms[q], row_products[q], rhs4[q]);
             }
         }
         // The slacks' rows, the lower slacks' first.
@@ -540,7 +549,7 @@ impl ReducedKkt {
         {
             let product = row_sum([entry * v]);
             *p = product;
-            *m = multiplier(t, product, rhs_r);
+            *m = multiplier_of(t, product, rhs_r);
         }
     }
 
@@ -566,8 +575,7 @@ impl ReducedKkt {
         w.rx.extend_from_slice(&rhs[..n]);
         let n_generic = self.first_stage_row - n_eq;
         for (t, rhs_r, range) in inequalities().take(n_generic) {
-            if t.coupled {
-                let scale = rhs_r / t.diagonal;
+            if let Some(scale) = carried(t, rhs_r) {
                 for (&c, v) in col[range.clone()].iter().zip(&val[range]) {
                     w.rx[c] += v * scale;
                 }
@@ -661,11 +669,7 @@ impl ReducedKkt {
             .zip(&mut multipliers[n_eq..])
         {
             *product = self.rows.entries_dot(range, x);
-            *multiplier = if t.coupled {
-                (*product - rhs_r) / t.diagonal
-            } else {
-                -rhs_r / t.diagonal
-            };
+            *multiplier = multiplier_of(t, *product, rhs_r);
         }
         self.work = w;
     }
