@@ -940,6 +940,44 @@ mod tests {
         (8, Strategy::Ib),
     ];
 
+    /// Level, band and slack rows left out of the system (as a condensed row is) go through
+    /// the solve's passes over the steps and tanks apart from the others: with every fifth
+    /// inequality row left out of both systems, the solutions still agree.
+    #[test]
+    fn solves_the_full_system_with_rows_left_out() {
+        for (k, (tanks, strategy)) in CASES.into_iter().enumerate() {
+            let s = structure(tanks, strategy);
+            let (p_values, mut terms, rhs) = random_system(&s, 40 + k as u64, -6.0, 2.0);
+            for r in (s.n_equalities..terms.len()).step_by(5) {
+                terms[r] = RowTerm {
+                    coupled: false,
+                    diagonal: 1.0,
+                };
+            }
+            let mut full = SparseKkt::new(
+                s.p_colptr.clone(),
+                s.p_rowval.clone(),
+                &s.constraints,
+                EXACT,
+            );
+            full.factor(&p_values, |r| terms[r]).expect("full factors");
+            let mut reduced = ReducedKkt::new(&s);
+            NewtonSystem::factor(&mut reduced, &p_values, &terms).expect("reduced factors");
+            let want = full.solve(&rhs).expect("full solves");
+            let got = NewtonSystem::solve(&mut reduced, &rhs).expect("reduced solves");
+            let worst = got
+                .iter()
+                .zip(&want)
+                .map(|(g, w)| (g - w).abs())
+                .fold(0.0, f64::max);
+            let scale = crate::linalg::norm_inf(&want);
+            assert!(
+                worst <= 1e-9 * scale,
+                "{tanks} tanks {strategy:?}: largest difference {worst:.3e} (scale {scale:.3e})"
+            );
+        }
+    }
+
     /// With barrier diagonals over eight decades, the reduced system's solution (unrefined, as
     /// the interior point uses it) is the full system's ([`SparseKkt`], refined to 1e-15) to
     /// 1e-9 of its size.
