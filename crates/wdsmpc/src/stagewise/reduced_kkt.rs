@@ -854,19 +854,29 @@ mod tests {
     /// Returns the full solution, the reduced one and each one's residual in the exact system.
     fn both_solutions(s: &StagewiseStructure, seed: u64, lo: f64, hi: f64) -> [(Vec<f64>, f64); 2] {
         let (p_values, terms, rhs) = random_system(s, seed, lo, hi);
+        solutions_of(s, &p_values, &terms, &rhs)
+    }
+
+    /// [`both_solutions`] of the system `p_values`, `terms`, `rhs`.
+    fn solutions_of(
+        s: &StagewiseStructure,
+        p_values: &[f64],
+        terms: &[RowTerm],
+        rhs: &[f64],
+    ) -> [(Vec<f64>, f64); 2] {
         let mut full = SparseKkt::new(
             s.p_colptr.clone(),
             s.p_rowval.clone(),
             &s.constraints,
             EXACT,
         );
-        full.factor(&p_values, |r| terms[r]).expect("full factors");
+        full.factor(p_values, |r| terms[r]).expect("full factors");
         let mut reduced = ReducedKkt::new(s);
         assert!(reduced.reduced_dimension() < s.n_x / 2);
-        NewtonSystem::factor(&mut reduced, &p_values, &terms).expect("reduced factors");
-        let residual = |sol: &[f64]| newton_residual(s, &p_values, &terms, &rhs, sol);
-        let want = full.solve(&rhs).expect("full solves");
-        let got = NewtonSystem::solve(&mut reduced, &rhs).expect("reduced solves");
+        NewtonSystem::factor(&mut reduced, p_values, terms).expect("reduced factors");
+        let residual = |sol: &[f64]| newton_residual(s, p_values, terms, rhs, sol);
+        let want = full.solve(rhs).expect("full solves");
+        let got = NewtonSystem::solve(&mut reduced, rhs).expect("reduced solves");
         let (rw, rg) = (residual(&want), residual(&got));
         [(want, rw), (got, rg)]
     }
@@ -940,6 +950,20 @@ mod tests {
         (8, Strategy::Ib),
     ];
 
+    /// That `got` is `want` to 1e-9 of its size.
+    fn assert_agrees(got: &[f64], want: &[f64], case: &str) {
+        let worst = got
+            .iter()
+            .zip(want)
+            .map(|(g, w)| (g - w).abs())
+            .fold(0.0, f64::max);
+        let scale = crate::linalg::norm_inf(want);
+        assert!(
+            worst <= 1e-9 * scale,
+            "{case}: largest difference {worst:.3e} (scale {scale:.3e})"
+        );
+    }
+
     /// Level, band and slack rows left out of the system (as a condensed row is) go through
     /// the solve's passes over the steps and tanks apart from the others: with every fifth
     /// inequality row left out of both systems, the solutions still agree.
@@ -954,27 +978,8 @@ mod tests {
                     diagonal: 1.0,
                 };
             }
-            let mut full = SparseKkt::new(
-                s.p_colptr.clone(),
-                s.p_rowval.clone(),
-                &s.constraints,
-                EXACT,
-            );
-            full.factor(&p_values, |r| terms[r]).expect("full factors");
-            let mut reduced = ReducedKkt::new(&s);
-            NewtonSystem::factor(&mut reduced, &p_values, &terms).expect("reduced factors");
-            let want = full.solve(&rhs).expect("full solves");
-            let got = NewtonSystem::solve(&mut reduced, &rhs).expect("reduced solves");
-            let worst = got
-                .iter()
-                .zip(&want)
-                .map(|(g, w)| (g - w).abs())
-                .fold(0.0, f64::max);
-            let scale = crate::linalg::norm_inf(&want);
-            assert!(
-                worst <= 1e-9 * scale,
-                "{tanks} tanks {strategy:?}: largest difference {worst:.3e} (scale {scale:.3e})"
-            );
+            let [(want, _), (got, _)] = solutions_of(&s, &p_values, &terms, &rhs);
+            assert_agrees(&got, &want, &format!("{tanks} tanks {strategy:?}"));
         }
     }
 
@@ -986,16 +991,7 @@ mod tests {
         for (k, (tanks, strategy)) in CASES.into_iter().enumerate() {
             let s = structure(tanks, strategy);
             let [(want, _), (got, _)] = both_solutions(&s, k as u64, -6.0, 2.0);
-            let worst = got
-                .iter()
-                .zip(&want)
-                .map(|(g, w)| (g - w).abs())
-                .fold(0.0, f64::max);
-            let scale = crate::linalg::norm_inf(&want);
-            assert!(
-                worst <= 1e-9 * scale,
-                "{tanks} tanks {strategy:?}: largest difference {worst:.3e} (scale {scale:.3e})"
-            );
+            assert_agrees(&got, &want, &format!("{tanks} tanks {strategy:?}"));
         }
     }
 
