@@ -899,10 +899,11 @@ impl BarrierProblem for StagewiseSqp<'_> {
 
 /// The terms of `Σ_j c_j s_j s_jᵀ` (`s_j` the rows of the blocking matrix, or of its
 /// cumulative sums in the reduced Newton system), entry by entry: each entry `(i, k)` of an
-/// `nb × nb` block with the steps `j` where both `s_ji` and `s_jk` are nonzero, in step order. [`OuterTerms::add_to`] adds the sum to a block one entry at a
-/// time, the entry kept in a register over the steps, where step by step each entry went
-/// through memory once per step; every entry sums the same terms in the same order, so the
-/// block is the one the step-by-step sum gives (a unit test below checks it to the bit).
+/// `nb × nb` block with the steps `j` where both `s_ji` and `s_jk` are nonzero, in step order.
+/// [`OuterTerms::add_to`] adds the sum to a block one entry at a time, the entry kept in a
+/// register over the steps, where step by step each entry went through memory once per step;
+/// every entry sums the same terms in the same order, so the block is the one the step-by-step
+/// sum gives (a unit test below checks it to the bit).
 #[derive(Clone, Debug, Default)]
 struct OuterTerms {
     /// Per entry met: its index in the row-major block and the range of its terms.

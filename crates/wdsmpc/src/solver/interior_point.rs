@@ -153,9 +153,9 @@ pub trait NewtonSystem {
     /// Whether trying the exact Hessian near the end pays on this system (for
     /// `exact_curvature = "auto"`).
     fn exact_curvature_pays(&self) -> bool;
-    /// `a_r dx` of the last solve's `dx` for each inequality row `r` (indexed `r − n_eq`), as
-    /// the solve computed it on its way (the reduced system recovers each coupled row's
-    /// multiplier from it), `NaN` on a row it did not; the interior point computes those itself.
+    /// `a_r dx` of the last solve's `dx` for every inequality row `r` (indexed `r − n_eq`), where
+    /// the solve computes them on its way (the reduced system recovers each row's multiplier
+    /// from them); `None` where it does not, and the interior point computes them itself.
     fn inequality_row_products(&self) -> Option<&[f64]> {
         None
     }
@@ -684,18 +684,12 @@ fn newton_step(
         return false;
     }
     // `a_r dx` on the inequality rows alone (the equality rows' steps in `s` are zero), taken
-    // from the solve where it computed them for a coupled row.
+    // from the solve where it computed them.
     let (dx, dy) = step.solution.split_at_mut(n);
     adx.clear();
     adx.resize(n_eq, 0.0);
     match kkt.inequality_row_products() {
-        Some(known) => adx.extend(known.iter().zip(n_eq..).map(|(&product, r)| {
-            if product.is_nan() {
-                rows_of_a.row_dot(r, dx)
-            } else {
-                product
-            }
-        })),
+        Some(known) => adx.extend_from_slice(known),
         None => adx.extend(
             rows_of_a.start[n_eq..]
                 .windows(2)

@@ -461,7 +461,6 @@ impl ReducedKkt {
     fn stage_rows_forward(&self, rhs: &[f64], rx: &mut [f64]) {
         let (n, stages) = (self.n, self.stage_entries.len());
         let (level, slack) = (self.first_stage_row, self.first_stage_row + 4 * stages);
-        let scaled = |t: &RowTerm, r: &f64| carried(t, *r);
         let (ry, rest) = rx[n - 3 * stages..].split_at_mut(stages);
         let (rlo, rhi) = rest.split_at_mut(stages);
         let level_rows = self.terms[level..slack]
@@ -479,24 +478,24 @@ impl ReducedKkt {
             .zip(&self.stage_entries)
             .zip(ry.iter_mut().zip(rlo.iter_mut().zip(rhi.iter_mut())))
         {
-            if let Some(s) = scaled(&terms[0], &rhs4[0]) {
+            if let Some(s) = carried(&terms[0], rhs4[0]) {
                 *y += e[0] * s;
             }
-            if let Some(s) = scaled(&terms[1], &rhs4[1]) {
+            if let Some(s) = carried(&terms[1], rhs4[1]) {
                 *y += e[1] * s;
             }
-            if let Some(s) = scaled(&terms[2], &rhs4[2]) {
+            if let Some(s) = carried(&terms[2], rhs4[2]) {
                 *y += e[2] * s;
                 *lo += e[3] * s;
             }
-            if let Some(s) = scaled(&terms[3], &rhs4[3]) {
+            if let Some(s) = carried(&terms[3], rhs4[3]) {
                 *y += e[4] * s;
                 *hi += e[5] * s;
             }
-            if let Some(s) = scaled(tl, rl) {
+            if let Some(s) = carried(tl, *rl) {
                 *lo += e[6] * s;
             }
-            if let Some(s) = scaled(th, rh) {
+            if let Some(s) = carried(th, *rh) {
                 *hi += e[7] * s;
             }
         }
