@@ -901,14 +901,18 @@ impl BarrierProblem for StagewiseSqp<'_> {
 /// cumulative sums in the reduced Newton system), entry by entry: each entry `(i, k)` of an
 /// `nb × nb` block with the steps `j` where both `s_ji` and `s_jk` are nonzero, in step order.
 /// [`OuterTerms::add_to`] adds the sum to a block one entry at a time, the entry kept in a
-/// register over the steps, where step by step each entry went through memory once per step;
-/// every entry sums the same terms in the same order, so the block is the one the step-by-step
-/// sum gives (a unit test below checks it to the bit).
+/// register over the steps, where step by step each entry went through memory once per step.
+/// An entry `(i, k)` off the diagonal and its mirror `(k, i)` have the same steps, so they are
+/// summed side by side over one list of terms, each as the step-by-step sum forms it
+/// (`c_j s_ji s_jk` and `c_j s_jk s_ji`, which can differ in the last bit). Every entry sums
+/// the same terms in the same order, so the block is the one the step-by-step sum gives (a unit
+/// test below checks it to the bit).
 #[derive(Clone, Debug, Default)]
 struct OuterTerms {
-    /// Per entry met: its index in the row-major block and the range of its terms.
-    entries: Vec<(usize, std::ops::Range<usize>)>,
-    /// `(j, s_ji, s_jk)`.
+    /// Per entry met on or above the diagonal: its index in the row-major block, its mirror's
+    /// (the same on the diagonal) and the range of its terms.
+    entries: Vec<(usize, usize, std::ops::Range<usize>)>,
+    /// `(j, s_ji, s_jk)`, for the entry `(i, k)` on or above the diagonal.
     terms: Vec<(usize, f64, f64)>,
 }
 
@@ -922,12 +926,22 @@ impl OuterTerms {
                 }
             }
         }
+        // Each row's entries are distinct, so an entry's mirror has its terms in the same order.
+        for i in 0..nb {
+            for k in i + 1..nb {
+                let mirrored = per_entry[k * nb + i].iter().map(|&(j, sk, si)| (j, si, sk));
+                assert!(mirrored.eq(per_entry[i * nb + k].iter().copied()));
+            }
+        }
         let mut outer = OuterTerms::default();
         for (entry, terms) in per_entry.into_iter().enumerate() {
-            if !terms.is_empty() {
+            let (i, k) = (entry / nb, entry % nb);
+            if i <= k && !terms.is_empty() {
                 let start = outer.terms.len();
                 outer.terms.extend(terms);
-                outer.entries.push((entry, start..outer.terms.len()));
+                outer
+                    .entries
+                    .push((entry, k * nb + i, start..outer.terms.len()));
             }
         }
         outer
@@ -937,12 +951,23 @@ impl OuterTerms {
     /// adds zeros: the block is the same as without its terms, up to the sign of an entry that
     /// is zero).
     fn add_to(&self, block: &mut [f64], c: &[f64]) {
-        for (entry, range) in &self.entries {
-            let mut sum = block[*entry];
-            for &(j, si, sk) in &self.terms[range.clone()] {
-                sum += c[j] * si * sk;
+        for (upper, lower, range) in &self.entries {
+            let terms = &self.terms[range.clone()];
+            if upper == lower {
+                let mut sum = block[*upper];
+                for &(j, si, sk) in terms {
+                    sum += c[j] * si * sk;
+                }
+                block[*upper] = sum;
+            } else {
+                let (mut above, mut below) = (block[*upper], block[*lower]);
+                for &(j, si, sk) in terms {
+                    above += c[j] * si * sk;
+                    below += c[j] * sk * si;
+                }
+                block[*upper] = above;
+                block[*lower] = below;
             }
-            block[*entry] = sum;
         }
     }
 }

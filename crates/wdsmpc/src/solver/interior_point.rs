@@ -635,8 +635,10 @@ impl Step {
 /// What [`newton_step`] writes on its way, kept from one step to the next.
 #[derive(Default)]
 struct NewtonWork {
-    row_rhs: Vec<f64>,
+    /// The condensed rows' right-hand sides, in the order of their list.
+    condensed_rhs: Vec<f64>,
     rhs: Vec<f64>,
+    /// `a_r dx` on the inequality rows, where the system does not hand them over.
     adx: Vec<f64>,
 }
 
@@ -660,22 +662,28 @@ fn newton_step(
 ) -> bool {
     let (n_eq, condensed, weight) = rows;
     let n = it.x.len();
-    let NewtonWork { row_rhs, rhs, adx } = work;
-    row_rhs.clear();
-    row_rhs.extend(primal[..n_eq].iter().map(|p| -p));
-    row_rhs.extend(primal[n_eq..].iter().zip(&aim[n_eq..]).map(|(p, a)| -p + a));
-    // The condensed rows' right-hand sides, carried into the x block: Σ_r w_r rhs_r a_r.
+    let NewtonWork {
+        condensed_rhs,
+        rhs,
+        adx,
+    } = work;
+    // `[−dual; row right-hand sides]`, the equality rows' `−r_p` and the inequality rows'
+    // `−r_p + aim`.
     rhs.clear();
     rhs.extend(dual.iter().map(|d| -d));
+    rhs.extend(primal[..n_eq].iter().map(|p| -p));
+    rhs.extend(primal[n_eq..].iter().zip(&aim[n_eq..]).map(|(p, a)| -p + a));
+    // The condensed rows' right-hand sides, carried into the x block (Σ_r w_r rhs_r a_r) and
+    // kept for their `dy` below; their own entries are zero.
+    condensed_rhs.clear();
     for &r in condensed {
+        let row_rhs = rhs[n + r];
+        condensed_rhs.push(row_rhs);
         let (cols, vals) = rows_of_a.row(r);
-        let carried = weight[r] * row_rhs[r];
+        let carried = weight[r] * row_rhs;
         for (&c, v) in cols.iter().zip(vals) {
             rhs[c] += v * carried;
         }
-    }
-    rhs.extend_from_slice(row_rhs);
-    for &r in condensed {
         rhs[n + r] = 0.0;
     }
     step.n = n;
@@ -686,23 +694,26 @@ fn newton_step(
     // `a_r dx` on the inequality rows alone (the equality rows' steps in `s` are zero), taken
     // from the solve where it computed them.
     let (dx, dy) = step.solution.split_at_mut(n);
-    adx.clear();
-    adx.resize(n_eq, 0.0);
-    match kkt.inequality_row_products() {
-        Some(known) => adx.extend_from_slice(known),
-        None => adx.extend(
-            rows_of_a.start[n_eq..]
-                .windows(2)
-                .map(|range| rows_of_a.entries_dot(range[0]..range[1], dx)),
-        ),
-    }
-    for &r in condensed {
-        dy[r] = weight[r] * (adx[r] - row_rhs[r]);
+    let products: &[f64] = match kkt.inequality_row_products() {
+        Some(known) => known,
+        None => {
+            adx.clear();
+            adx.extend(
+                rows_of_a.start[n_eq..]
+                    .windows(2)
+                    .map(|range| rows_of_a.entries_dot(range[0]..range[1], dx)),
+            );
+            adx
+        }
+    };
+    for (&r, row_rhs) in condensed.iter().zip(condensed_rhs.iter()) {
+        let product = if r < n_eq { 0.0 } else { products[r - n_eq] };
+        dy[r] = weight[r] * (product - row_rhs);
     }
     step.ds.clear();
     step.ds.resize(n_eq, 0.0);
     step.ds
-        .extend(primal[n_eq..].iter().zip(&adx[n_eq..]).map(|(p, a)| -p - a));
+        .extend(primal[n_eq..].iter().zip(products).map(|(p, a)| -p - a));
     true
 }
 
