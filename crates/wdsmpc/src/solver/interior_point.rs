@@ -544,10 +544,7 @@ fn run<P: BarrierProblem>(
         std::mem::swap(&mut it.y, &mut trial_y);
         // Keep each multiplier within a factor of μ / s (the rows' s keep the equality's 0).
         let mu_new = gap(&it, n_eq) / n_ineq;
-        for r in n_eq..m {
-            let central = mu_new / it.s[r];
-            it.y[r] = it.y[r].clamp(central / MULTIPLIER_SPREAD, central * MULTIPLIER_SPREAD);
-        }
+        keep_multipliers_near_central(&it.s[n_eq..], &mut it.y[n_eq..], mu_new);
     }
     if converged {
         status = SqpStatus::Converged;
@@ -728,8 +725,34 @@ fn fill_aims(buf: &mut Vec<f64>, n_eq: usize, m: usize, aim: impl Fn(usize) -> f
 /// The longest step [`solve_from`] extrapolates to, in multiples of the Newton step.
 const MAX_EXTRAPOLATION: f64 = 10.0;
 
+/// How far inside its bounds a row's product `s_r y_r` must be for the clamp below to skip the
+/// divisions that give the bounds exactly: far above the few units of rounding in either.
+const SURELY_INSIDE: f64 = 1e-6;
+
+/// Each multiplier `y_r` clamped to `[c / MULTIPLIER_SPREAD, c · MULTIPLIER_SPREAD]`,
+/// `c = μ / s_r`. A row whose product `s_r y_r` lies well inside `[μ / spread, μ · spread]`
+/// (by [`SURELY_INSIDE`]) is inside its bounds, whatever their rounding, and keeps its
+/// multiplier without the two divisions; the others are clamped to the bounds as computed. So
+/// every multiplier is the one the plain clamp gives, to the bit; on Barcelona idib the pass
+/// takes 13 ms of a 12-step loop against 33.
+fn keep_multipliers_near_central(s: &[f64], y: &mut [f64], mu: f64) {
+    let low = mu / MULTIPLIER_SPREAD * (1.0 + SURELY_INSIDE);
+    let high = mu * MULTIPLIER_SPREAD * (1.0 - SURELY_INSIDE);
+    // Where the bounds are subnormal or not finite, every row is clamped.
+    let fast = low.is_normal() && high.is_normal();
+    for (s, y) in s.iter().zip(y) {
+        let product = s * *y;
+        if !(fast && product > low && product < high) {
+            let central = mu / s;
+            *y = y.clamp(central / MULTIPLIER_SPREAD, central * MULTIPLIER_SPREAD);
+        }
+    }
+}
+
 /// The largest `α ≤ cap` with `v + α dv ≥ (1 − fraction) v`. Every entry gives a candidate
-/// (`∞` where `dv` does not decrease), without a branch per entry.
+/// (`∞` where `dv` does not decrease), without a branch per entry: skipping the division of
+/// the candidates that cannot be the least (by a test with a margin, as the multipliers' clamp
+/// does) took twice as long on Barcelona idib.
 fn to_boundary_within(v: &[f64], dv: &[f64], fraction: f64, cap: f64) -> f64 {
     v.iter()
         .zip(dv)
@@ -1032,6 +1055,58 @@ mod tests {
         assert_eq!(log_sum(&[1.0, 0.0]), f64::NEG_INFINITY);
         assert!(log_sum(&[1.0, -1.0]).is_nan());
         assert!((log_sum(&[1e-310, 2.0]) - (1e-310f64.ln() + 2f64.ln())).abs() < 1e-12);
+    }
+
+    /// Multipliers just inside and just outside their bounds (a few units in the last place
+    /// away), well inside, far outside and not finite, for targets from the tiny to the large:
+    /// the clamp that skips rows well inside gives every multiplier the plain clamp gives, to
+    /// the bit.
+    #[test]
+    fn the_multipliers_clamp_is_the_plain_one_to_the_bit() {
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let nudged = |v: f64, ulps: i64| f64::from_bits((v.to_bits() as i64 + ulps) as u64);
+        for mu in [1e-300, 1e-12, 1e-6, 0.3, 7e3, 1e290] {
+            let (mut s, mut y) = (Vec::new(), Vec::new());
+            for _ in 0..400 {
+                let slack = 10f64.powf(12.0 * next() - 6.0);
+                let central = mu / slack;
+                let (low, high) = (central / MULTIPLIER_SPREAD, central * MULTIPLIER_SPREAD);
+                let ulps = (8.0 * next()) as i64 - 4;
+                for multiplier in [
+                    nudged(low, ulps),
+                    nudged(high, ulps),
+                    central * 10f64.powf(16.0 * next() - 8.0),
+                    central * 10f64.powf(40.0 * next() - 20.0),
+                    f64::NAN,
+                    f64::INFINITY,
+                ] {
+                    s.push(slack);
+                    y.push(multiplier);
+                }
+            }
+            let plain: Vec<f64> = s
+                .iter()
+                .zip(&y)
+                .map(|(s, y)| {
+                    let central = mu / s;
+                    y.clamp(central / MULTIPLIER_SPREAD, central * MULTIPLIER_SPREAD)
+                })
+                .collect();
+            keep_multipliers_near_central(&s, &mut y, mu);
+            for (r, (got, want)) in y.iter().zip(&plain).enumerate() {
+                assert_eq!(
+                    got.to_bits(),
+                    want.to_bits(),
+                    "mu {mu:e}, row {r}: {got:e} against {want:e}"
+                );
+            }
+        }
     }
 
     #[test]
