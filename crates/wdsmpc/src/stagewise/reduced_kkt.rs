@@ -129,6 +129,60 @@ fn row_sum<const N: usize>(products: [f64; N]) -> f64 {
     products.into_iter().sum()
 }
 
+/// The term `a_r a_rᵀ` of every inequality row in the flat block storage: the slots and the
+/// coefficient products `v_i v_k` of each pair of the row's entries, in the row's order.
+///
+/// The slots are stored relative to the row's group, and rows with the same pairs there (the
+/// input bounds of every actuator at one step, the same six rows of every step and tank) share
+/// one *pattern*. On the Barcelona-size network under idib: 28 patterns of 649 pairs for the
+/// 13 728 rows at Np = 24, against 142 110 pairs stored row by row; 172 patterns for 96 096
+/// rows at Np = 168, against 1 035 510 pairs (16 MB streamed per factorisation). The pairs are
+/// the same and met in the same order, so the sums are the same to the bit. At Np = 168 the
+/// elimination took 172 ms of a 3-step idib loop against 214.
+#[derive(Clone, Debug, Default)]
+struct RowPairs {
+    /// Per inequality row: its group's first slot and its pattern.
+    rows: Vec<(usize, usize)>,
+    /// Pattern `p`'s pairs are `pairs[start[p]..start[p + 1]]`: `(slot − group's first, v_i v_k)`.
+    start: Vec<usize>,
+    pairs: Vec<(usize, f64)>,
+}
+
+impl RowPairs {
+    /// From each row's group's first slot and its pairs (slots relative to it), in row order.
+    fn of(rows: impl Iterator<Item = (usize, Vec<(usize, f64)>)>) -> Self {
+        let mut known: HashMap<Vec<(usize, u64)>, usize> = HashMap::new();
+        let mut out = RowPairs {
+            start: vec![0],
+            ..RowPairs::default()
+        };
+        for (offset, pairs) in rows {
+            let key = pairs.iter().map(|&(l, v)| (l, v.to_bits())).collect();
+            let next = out.start.len() - 1;
+            let pattern = *known.entry(key).or_insert(next);
+            if pattern == next {
+                out.pairs.extend(pairs);
+                out.start.push(out.pairs.len());
+            }
+            out.rows.push((offset, pattern));
+        }
+        out
+    }
+
+    fn pattern(&self, p: usize) -> &[(usize, f64)] {
+        &self.pairs[self.start[p]..self.start[p + 1]]
+    }
+
+    /// Every slot a row's pairs reach.
+    fn slots(&self) -> impl Iterator<Item = usize> + '_ {
+        self.rows.iter().flat_map(|&(offset, p)| {
+            self.pattern(p)
+                .iter()
+                .map(move |&(local, _)| offset + local)
+        })
+    }
+}
+
 /// No slot: an entry below the diagonal of a block, kept once above it.
 const NONE: usize = usize::MAX;
 
@@ -159,11 +213,8 @@ pub struct ReducedKkt {
     first_stage_row: usize,
     /// Per entry of the Hessian's pattern, its slot in `blocks` and its mirror's (or `NONE`).
     p_slots: Vec<[usize; 2]>,
-    /// Per inequality row `r`, the slots and coefficient products `v_i v_k` of its term
-    /// `a_r a_rᵀ` in `blocks`: `pair_start[r − n_eq]..pair_start[r − n_eq + 1]`.
-    pair_start: Vec<usize>,
-    pair_slot: Vec<usize>,
-    pair_product: Vec<f64>,
+    /// The terms `a_r a_rᵀ` of the inequality rows in `blocks`, as [`RowPairs`].
+    pairs: RowPairs,
     /// Per step and tank (step-major): `h̃`, and `G_ξξ⁻¹` (2 × 2, row-major).
     curvature: Vec<f64>,
     slack_inverse: Vec<[f64; 4]>,
@@ -279,18 +330,18 @@ impl ReducedKkt {
                 p_slots.push([pr.slot(&pc), mirror]);
             }
         }
-        let (mut pair_start, mut pair_slot, mut pair_product) = (vec![0], Vec::new(), Vec::new());
-        for r in n_eq..rows.n_rows() {
+        let pairs = RowPairs::of((n_eq..rows.n_rows()).map(|r| {
             let (cols, vals) = rows.row(r);
+            let offset = cols.first().map_or(0, |&c| places[c].offset);
+            let mut row_pairs = Vec::with_capacity(cols.len() * cols.len());
             for (&c1, &v1) in cols.iter().zip(vals) {
                 for (&c2, &v2) in cols.iter().zip(vals) {
                     assert!(same_group(c1, c2), "inequality row across groups");
-                    pair_slot.push(places[c1].slot(&places[c2]));
-                    pair_product.push(v1 * v2);
+                    row_pairs.push((places[c1].slot(&places[c2]) - offset, v1 * v2));
                 }
             }
-            pair_start.push(pair_slot.len());
-        }
+            (offset, row_pairs)
+        }));
         let mut cumulative = vec![0.0; np * nb];
         for j in 0..np {
             if j > 0 {
@@ -331,9 +382,9 @@ impl ReducedKkt {
             *entries.entry(key).or_insert(next)
         };
         let mut own = vec![false; nu * nb * nb];
-        for slot in p_slots.iter().flatten().chain(&pair_slot) {
-            if *slot < stage_offset {
-                own[*slot] = true;
+        for slot in p_slots.iter().flatten().copied().chain(pairs.slots()) {
+            if slot < stage_offset {
+                own[slot] = true;
             }
         }
         for &(a, _) in feeds.iter().flatten() {
@@ -427,9 +478,7 @@ impl ReducedKkt {
             stage_entries,
             first_stage_row,
             p_slots,
-            pair_start,
-            pair_slot,
-            pair_product,
+            pairs,
             curvature: vec![0.0; np * nt],
             slack_inverse: vec![[0.0; 4]; np * nt],
             cumulative,
@@ -684,17 +733,14 @@ impl ReducedKkt {
             }
         }
         let inequalities = self.terms[self.n_eq..].iter();
-        for (t, pairs) in inequalities.zip(self.pair_start.windows(2)) {
+        for (t, &(offset, pattern)) in inequalities.zip(&self.pairs.rows) {
             if !t.coupled {
                 continue;
             }
             let weight = 1.0 / t.diagonal;
-            let pairs = pairs[0]..pairs[1];
-            for (&slot, product) in self.pair_slot[pairs.clone()]
-                .iter()
-                .zip(&self.pair_product[pairs])
-            {
-                self.blocks[slot] += weight * product;
+            let block = &mut self.blocks[offset..];
+            for &(local, product) in self.pairs.pattern(pattern) {
+                block[local] += weight * product;
             }
         }
         for k in 0..self.np * self.nt {
