@@ -246,7 +246,10 @@ struct Work {
     rd: Vec<f64>,
     reduced_rhs: Vec<f64>,
     reduced_sol: Vec<f64>,
+    /// Per tank, nb entries.
     per_block: Vec<f64>,
+    /// Per tank, the dynamics multiplier of the step after.
+    lambda_next: Vec<f64>,
     /// `a_r dx` per inequality row (`r − n_eq`).
     row_products: Vec<f64>,
 }
@@ -634,7 +637,12 @@ impl ReducedKkt {
         // rows' right-hand sides summed up to step j.
         w.r_tilde.resize(np * nt, 0.0);
         w.rd.resize(np * nt, 0.0);
+        // Per tank, `Σ_j C_j (r̃_{j,t} − h̃_{j,t} RD_{j,t})` (nb entries each), summed over the
+        // steps in order as the pass below goes over them.
+        w.per_block.clear();
+        w.per_block.resize(nt * nb, 0.0);
         for j in 0..np {
+            let c = &self.cumulative[j * nb..(j + 1) * nb];
             for t in 0..nt {
                 let (g, k) = (self.stage_block(j, t), j * nt + t);
                 let [y, lower, upper] = self.stage_cols[k];
@@ -648,23 +656,17 @@ impl ReducedKkt {
                 w.r_tilde[k] = w.rx[y] - yl * solved[0] - yh * solved[1];
                 let before = if j > 0 { w.rd[k - nt] } else { 0.0 };
                 w.rd[k] = before + rhs[n + self.n_balance + k];
+                let e0 = w.r_tilde[k] - self.curvature[k] * w.rd[k];
+                linalg::axpy(e0, c, &mut w.per_block[t * nb..(t + 1) * nb]);
             }
         }
         // The reduced right-hand side: r̂_b + Σ_t F_t ⊗ Σ_j C_j (r̃_{j,t} − h̃_{j,t} RD_{j,t}).
         w.reduced_rhs.clear();
         w.reduced_rhs.extend_from_slice(&w.rx[..self.n_b]);
         w.reduced_rhs.extend_from_slice(&rhs[n..n + self.n_balance]);
-        w.per_block.resize(nb, 0.0);
-        for (t, feeds) in self.feeds.iter().enumerate() {
-            w.per_block.fill(0.0);
-            for j in 0..np {
-                let k = j * nt + t;
-                let e0 = w.r_tilde[k] - self.curvature[k] * w.rd[k];
-                let c = &self.cumulative[j * nb..(j + 1) * nb];
-                linalg::axpy(e0, c, &mut w.per_block);
-            }
+        for (feeds, per_block) in self.feeds.iter().zip(w.per_block.chunks_exact(nb)) {
             for &(a, fa) in feeds {
-                for (i, v) in w.per_block.iter().enumerate() {
+                for (i, v) in per_block.iter().enumerate() {
                     w.reduced_rhs[i * nu + a] += fa * v;
                 }
             }
@@ -678,19 +680,23 @@ impl ReducedKkt {
             sol.fill(f64::NAN);
         }
         // Back: each level from db, the slacks from the level, the dynamics multipliers by a
-        // backward sum over the steps.
-        for (t, feeds) in self.feeds.iter().enumerate() {
-            w.per_block.fill(0.0);
+        // backward sum over the steps (each tank's `F_t db` first, then the steps backwards and
+        // the tanks within each, so that a step's levels and multipliers are written in order).
+        w.per_block.fill(0.0);
+        for (feeds, per_block) in self.feeds.iter().zip(w.per_block.chunks_exact_mut(nb)) {
             for &(a, fa) in feeds {
-                for (i, v) in w.per_block.iter_mut().enumerate() {
+                for (i, v) in per_block.iter_mut().enumerate() {
                     *v += fa * sol[i * nu + a];
                 }
             }
-            let mut lambda_next = 0.0;
-            for j in (0..np).rev() {
+        }
+        w.lambda_next.clear();
+        w.lambda_next.resize(nt, 0.0);
+        for j in (0..np).rev() {
+            let c = &self.cumulative[j * nb..(j + 1) * nb];
+            for t in 0..nt {
                 let k = j * nt + t;
-                let c = &self.cumulative[j * nb..(j + 1) * nb];
-                let dy = w.rd[k] + linalg::dot(c, &w.per_block);
+                let dy = w.rd[k] + linalg::dot(c, &w.per_block[t * nb..(t + 1) * nb]);
                 let g = self.stage_block(j, t);
                 let [y, lower, upper] = self.stage_cols[k];
                 let inv = self.slack_inverse[k];
@@ -701,9 +707,9 @@ impl ReducedKkt {
                 sol[y] = dy;
                 sol[lower] = inv[0] * rs[0] + inv[1] * rs[1];
                 sol[upper] = inv[2] * rs[0] + inv[3] * rs[1];
-                let lambda = w.r_tilde[k] - self.curvature[k] * dy + lambda_next;
+                let lambda = w.r_tilde[k] - self.curvature[k] * dy + w.lambda_next[t];
                 sol[n + self.n_balance + k] = lambda;
-                lambda_next = lambda;
+                w.lambda_next[t] = lambda;
             }
         }
         // Step 1 back: the inequality rows' products `a_r dx` and multipliers, the level, band and
