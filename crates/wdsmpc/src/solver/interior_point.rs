@@ -288,7 +288,7 @@ fn run<P: BarrierProblem>(
     let mut kkt: KktResiduals;
     let mut converged = false;
     // The iteration's vectors, kept from one iteration to the next.
-    let (mut ax, mut dual, mut residual) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut dual, mut residual) = (Vec::new(), Vec::new());
     let (mut weight, mut primal, mut terms) = (Vec::new(), Vec::new(), Vec::new());
     let mut work = NewtonWork::default();
     let (mut affine, mut step, mut candidate) = (Step::default(), Step::default(), Step::default());
@@ -299,10 +299,8 @@ fn run<P: BarrierProblem>(
     loop {
         // The SQP's stop test at the iterate, with `y` as the multipliers, and the duality gap.
         p.gradient_into(&it.x, &mut g);
-        rows.mul_into(&it.x, &mut ax);
+        rows.residuals_into(&it.x, &b, &mut residual);
         a.tmul_into(&it.y, &mut dual);
-        residual.clear();
-        residual.extend(ax.iter().zip(&b).map(|(ax, b)| ax - b));
         kkt = KktResiduals::of(&g, &dual, &residual, &it.y, n_eq, &b);
         let allowed = gap_allowed(objective, settings.kkt_tolerance);
         let gap_now = gap(&it, n_eq);

@@ -127,6 +127,18 @@ impl RowMajor {
         );
     }
 
+    /// `A x − b` into `out` (its storage kept), each row's product as [`Self::entries_dot`]
+    /// sums it.
+    pub fn residuals_into(&self, x: &[f64], b: &[f64], out: &mut Vec<f64>) {
+        out.clear();
+        out.extend(
+            self.start
+                .windows(2)
+                .zip(b)
+                .map(|(range, b)| self.entries_dot(range[0]..range[1], x) - b),
+        );
+    }
+
     /// The nonzeros of the dense `m`. The products sum the same terms in the same order as
     /// [`Mat::mul_vec`] and [`Mat::tmul_vec`] without the zero ones, so they give the same
     /// values (up to the sign of a zero): the condensed OCP's maps from inputs to flows, levels
