@@ -1061,13 +1061,9 @@ mod tests {
     /// the bit.
     #[test]
     fn the_multipliers_clamp_is_the_plain_one_to_the_bit() {
-        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = crate::test_rng::Lcg(0x9e37_79b9_7f4a_7c15);
+        // In [0, 1).
+        let mut next = || 0.5 * (rng.next() + 1.0);
         let nudged = |v: f64, ulps: i64| f64::from_bits((v.to_bits() as i64 + ulps) as u64);
         for mu in [1e-300, 1e-12, 1e-6, 0.3, 7e3, 1e290] {
             let (mut s, mut y) = (Vec::new(), Vec::new());
@@ -1075,10 +1071,13 @@ mod tests {
                 let slack = 10f64.powf(12.0 * next() - 6.0);
                 let central = mu / slack;
                 let (low, high) = (central / MULTIPLIER_SPREAD, central * MULTIPLIER_SPREAD);
-                let ulps = (8.0 * next()) as i64 - 4;
+                for ulps in -4..=4 {
+                    for multiplier in [nudged(low, ulps), nudged(high, ulps)] {
+                        s.push(slack);
+                        y.push(multiplier);
+                    }
+                }
                 for multiplier in [
-                    nudged(low, ulps),
-                    nudged(high, ulps),
                     central * 10f64.powf(16.0 * next() - 8.0),
                     central * 10f64.powf(40.0 * next() - 20.0),
                     f64::NAN,
