@@ -637,8 +637,8 @@ impl ReducedKkt {
         // rows' right-hand sides summed up to step j.
         w.r_tilde.resize(np * nt, 0.0);
         w.rd.resize(np * nt, 0.0);
-        // Per tank, `Σ_j C_j (r̃_{j,t} − h̃_{j,t} RD_{j,t})` (nb entries each), summed over the
-        // steps in order as the pass below goes over them.
+        // In the same pass, per tank, `Σ_j C_j (r̃_{j,t} − h̃_{j,t} RD_{j,t})` (nb entries
+        // each), summed over the steps in order.
         w.per_block.clear();
         w.per_block.resize(nt * nb, 0.0);
         for j in 0..np {
