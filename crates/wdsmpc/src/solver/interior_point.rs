@@ -1056,16 +1056,16 @@ mod tests {
     }
 
     /// Multipliers just inside and just outside their bounds (a few units in the last place
-    /// away), well inside, far outside and not finite, for targets from the tiny to the large:
-    /// the clamp that skips rows well inside gives every multiplier the plain clamp gives, to
-    /// the bit.
+    /// away), well inside, far outside and not finite, for targets from the subnormal (where
+    /// the skip's own bounds lose their relative precision) to the large: the clamp that skips
+    /// rows well inside gives every multiplier the plain clamp gives, to the bit.
     #[test]
     fn the_multipliers_clamp_is_the_plain_one_to_the_bit() {
         let mut rng = crate::test_rng::Lcg(0x9e37_79b9_7f4a_7c15);
         // In [0, 1).
         let mut next = || 0.5 * (rng.next() + 1.0);
         let nudged = |v: f64, ulps: i64| f64::from_bits((v.to_bits() as i64 + ulps) as u64);
-        for mu in [1e-300, 1e-12, 1e-6, 0.3, 7e3, 1e290] {
+        for mu in [1e-318, 1e-300, 1e-12, 1e-6, 0.3, 7e3, 1e290] {
             let (mut s, mut y) = (Vec::new(), Vec::new());
             for _ in 0..400 {
                 let slack = 10f64.powf(12.0 * next() - 6.0);
