@@ -203,9 +203,6 @@ pub struct ReducedKkt {
     /// upper band slack) per step and tank (step-major), all row-major.
     blocks: Vec<f64>,
     stage_offset: usize,
-    /// Per step and tank (step-major), the columns of its level and its lower and upper band
-    /// slack (the structure's `y_col` and `slack_col`).
-    stage_cols: Vec<[usize; 3]>,
     /// Per step and tank (step-major), the entries of its six inequality rows
     /// ([`stage_entries`]), which a solve handles in passes over the steps and tanks; the rows
     /// before `first_stage_row` (the input bounds) go through the passes over the rows.
@@ -477,7 +474,6 @@ impl ReducedKkt {
             ],
             blocks: vec![0.0; stage_offset + 9 * np * nt],
             stage_offset,
-            stage_cols,
             stage_entries,
             first_stage_row,
             p_slots,
@@ -505,6 +501,18 @@ impl ReducedKkt {
     /// First slot of the block of tank `t` after step `j`.
     fn stage_block(&self, j: usize, t: usize) -> usize {
         self.stage_offset + 9 * (j * self.nt + t)
+    }
+
+    /// The columns of step and tank `k`'s level and its lower and upper band slack: the
+    /// levels, then the lower and then the upper slacks, each step-major, after `b` (the
+    /// layout `new` checks against the structure's `y_col` and `slack_col`).
+    fn stage_cols(&self, k: usize) -> [usize; 3] {
+        let stages = self.np * self.nt;
+        [
+            self.n_b + k,
+            self.n_b + stages + k,
+            self.n_b + 2 * stages + k,
+        ]
     }
 
     /// Step 1 for the level, band and slack rows, in a pass over the steps and tanks: each
@@ -645,7 +653,7 @@ impl ReducedKkt {
             let c = &self.cumulative[j * nb..(j + 1) * nb];
             for t in 0..nt {
                 let (g, k) = (self.stage_block(j, t), j * nt + t);
-                let [y, lower, upper] = self.stage_cols[k];
+                let [y, lower, upper] = self.stage_cols(k);
                 let inv = self.slack_inverse[k];
                 let rs = [w.rx[lower], w.rx[upper]];
                 let solved = [
@@ -698,7 +706,7 @@ impl ReducedKkt {
                 let k = j * nt + t;
                 let dy = w.rd[k] + linalg::dot(c, &w.per_block[t * nb..(t + 1) * nb]);
                 let g = self.stage_block(j, t);
-                let [y, lower, upper] = self.stage_cols[k];
+                let [y, lower, upper] = self.stage_cols(k);
                 let inv = self.slack_inverse[k];
                 let rs = [
                     w.rx[lower] - self.blocks[g + 3] * dy,
