@@ -146,10 +146,13 @@ const FEASIBILITY_TOLERANCE: f64 = 1e-9;
 /// The penalty `M` of an elastic row, relative to `1 + ‖q‖∞`.
 const ELASTIC_PENALTY: f64 = 1e6;
 /// Most hard rows the current point may violate for the method to start there. Each violated
-/// row costs a few iterations to bring back; with many (a hold start over a horizon that drains
-/// a tank) the interior-point method is faster: on the reference network a limit of 2 gave the
-/// lowest step times of 0, 2, 8 and unlimited (`wdsmpc bench`).
-pub const ELASTIC_LIMIT: usize = 2;
+/// row costs a few iterations to bring back; with more (a hold start over a horizon that drains
+/// a tank) another start's point or the dual method is faster. The starts of a step run side by
+/// side, so what a step waits for is its slowest start, the hold start on the reference
+/// network: its instructions over the 72-step reference loops (callgrind, its thread alone)
+/// with limits of 0, 1, 2, 4 and 8 were, for idib, 145.1M, 144.1M, 153.8M, 162.9M and 178.4M,
+/// and for `none` 657.1M, 611.7M, 625.6M, 667.0M and 848.4M (the warm start's within 1 %).
+pub const ELASTIC_LIMIT: usize = 1;
 /// A joining row is taken as dependent on the working set when the part of `L⁻¹c` outside
 /// the span of `V` has a squared norm below this fraction of its own.
 const DEPENDENCE_TOLERANCE: f64 = 1e-12;
@@ -210,11 +213,12 @@ pub struct ActiveSetQp {
 /// Whether another start's point served the last QP it was tried on ([`QpSolver::solve_near`]):
 /// once it has not, it is tried again only every [`HINT_RETRY_EVERY`]-th time and the dual
 /// method takes the QPs in between. From idib's hold start the walk from the warm start's point
-/// is mostly long, and handed to the dual method after it: trying it every 8th time took the
-/// reference idib loop from 0.401e9 to 0.367e9 instructions, dib 0.345e9 to 0.344e9, `none`
-/// and ib unchanged. (In a trial build whose idib loop took 0.395e9 without this, every 2nd,
-/// 3rd, 4th and 8th time and never again gave idib 0.371e9, 0.370e9, 0.366e9, 0.358e9 and
-/// 0.353e9, dib 0.334e9, 0.350e9, 0.339e9, 0.336e9 and 0.342e9 against 0.339e9.)
+/// is mostly long, and handed to the dual method after it. (Trying it every 8th time took the
+/// reference idib loop from 0.401e9 to 0.367e9 instructions, both starts summed.) Measured on
+/// the slowest start alone, the hold start (see [`ELASTIC_LIMIT`]; the limit at 1), every 8th,
+/// 32nd, 64th and 1000th time gave idib 144.1M, 139.6M, 138.1M and 138.1M instructions, dib
+/// 136.1M at 32nd and 134.4M at 64th against 141.1M before both changes, ib 95.0M against
+/// 100.5M; `none` the same at every count.
 #[derive(Clone, Copy, Debug, Default)]
 struct HintRecord {
     failed: bool,
@@ -223,7 +227,7 @@ struct HintRecord {
 }
 
 /// See [`HintRecord`].
-const HINT_RETRY_EVERY: usize = 8;
+const HINT_RETRY_EVERY: usize = 64;
 
 impl HintRecord {
     /// Whether to try the point on this QP (counts a skip when not).
@@ -1225,7 +1229,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn another_starts_point_that_failed_is_tried_again_every_eighth_time() {
+    fn another_starts_point_that_failed_is_tried_again_every_nth_time() {
         let mut hint = HintRecord::default();
         assert!(hint.worth_trying() && hint.worth_trying());
         hint.tried(false);
