@@ -565,6 +565,9 @@ struct Method<'a> {
     /// Whether `K` was factored in this run (the given factor of `h_dense` serves the first
     /// time only: later `K` has changed).
     factored: bool,
+    /// Whether `K`'s factor is the caller's (`qp.given_factor`), read there, rather than
+    /// `run.l`.
+    l_given: bool,
     /// Whether the last step was a zero step: then ties in the ratio test go to the lowest row
     /// index, and the first violated multiplier in working-set order leaves (Bland's rule).
     lowest_index: bool,
@@ -672,7 +675,7 @@ impl<'a> Method<'a> {
     }
 
     /// A method on the solver's storage `run`, every vector emptied (their capacity kept) and
-    /// `S`'s factor zero (it grows row by row).
+    /// `S`'s factor without rows (it grows row by row).
     fn with_buffers(
         qp: &'a ActiveSetQp,
         h_dense: &'a Mat,
@@ -694,7 +697,10 @@ impl<'a> Method<'a> {
         run.state.clear();
         run.working.clear();
         run.ignored.clear();
-        run.ls.reset(qp.n_z, qp.n_z);
+        // Of `S`'s factor only the working rows up to their diagonal are read, each written as
+        // its row joins (`delete_from_cholesky` writes the entry past the diagonal it reads):
+        // what an earlier run left is never read, so it is not cleared.
+        run.ls.fit(qp.n_z, qp.n_z);
         Method {
             qp,
             h_dense,
@@ -702,7 +708,17 @@ impl<'a> Method<'a> {
             b,
             run,
             factored: false,
+            l_given: false,
             lowest_index: false,
+        }
+    }
+
+    /// The Cholesky factor `L` of `K`.
+    fn l(&self) -> &Mat {
+        if self.l_given {
+            &self.qp.given_factor
+        } else {
+            &self.run.l
         }
     }
 
@@ -764,9 +780,10 @@ impl<'a> Method<'a> {
         let on = |(s, in_k): (&SoftRow, &bool)| *in_k && s.h != 0.0;
         let any_on = self.run.soft.iter().zip(&self.run.in_k).any(on);
         if qp.factor_given && !self.factored && !any_on {
-            // K = h_dense, whose factor the caller computed.
-            self.run.l.clone_from(&qp.given_factor);
+            // K = h_dense, whose factor the caller computed: read where it is.
+            self.l_given = true;
         } else {
+            self.l_given = false;
             let k = &mut self.run.k;
             k.clone_from(self.h_dense);
             for (s, _) in self.run.soft.iter().zip(&self.run.in_k).filter(|&p| on(p)) {
@@ -838,7 +855,7 @@ impl<'a> Method<'a> {
                 }
             }
         }
-        linalg::forward_substitute(&self.run.l, &mut l_term);
+        linalg::forward_substitute(self.l(), &mut l_term);
         self.run.y_l = l_term;
     }
 
@@ -864,7 +881,7 @@ impl<'a> Method<'a> {
         }
         let mut v = self.dense_row(row.group, row.sign);
         let first = self.qp.first_column[row.group];
-        linalg::forward_substitute_from(&self.run.l, &mut v, first);
+        linalg::forward_substitute_from(self.l(), &mut v, first);
         let mut r = self.run.spare_rows.pop().unwrap_or_default();
         r.clear();
         r.extend(self.run.v.iter().map(|vi| linalg::dot(vi, &v)));
@@ -937,7 +954,7 @@ impl<'a> Method<'a> {
         for (vi, di) in self.run.v.iter().zip(delta.iter()) {
             linalg::axpy(*di, vi, correction);
         }
-        linalg::back_substitute_transposed(&self.run.l, correction);
+        linalg::back_substitute_transposed(self.l(), correction);
         linalg::axpy(-1.0, correction, z);
         linalg::axpy(1.0, delta, lambda);
     }
@@ -954,7 +971,7 @@ impl<'a> Method<'a> {
         for (vi, li) in self.run.v.iter().zip(lambda) {
             linalg::axpy(*li, vi, z);
         }
-        linalg::back_substitute_transposed(&self.run.l, z);
+        linalg::back_substitute_transposed(self.l(), z);
         z.iter_mut().for_each(|v| *v = -*v);
     }
 
