@@ -18,7 +18,7 @@
 
 use crate::blocking::BlockingMap;
 use crate::linalg::{self, Mat};
-use crate::model::{JunctionBalance, PumpCurve, TankDynamics};
+use crate::model::{JunctionBalance, PumpCurve, TankDynamics, Taylor2};
 use crate::mpc::{SlackPenalty, Weights};
 use crate::network::Network;
 use crate::solver::qp::{Constraints, RowMajor};
@@ -314,6 +314,60 @@ pub struct ObjectiveParts {
 impl ObjectiveParts {
     pub fn total(&self) -> f64 {
         self.economic + self.safety + self.smoothness + self.slack
+    }
+}
+
+/// Every pump's flow and power (value and derivatives) at every step, at one point: what the
+/// objective, its gradient and the convexified Hessian each read. An SQP iteration takes all
+/// three at the point its line search accepted, so [`PumpPoint::at`] keeps the last point's for
+/// the next call at the same point (the same numbers, computed once).
+#[derive(Clone, Debug, Default)]
+pub struct PumpPoint {
+    /// The point `z` and the instance's flow offsets they were computed at (compared bit for
+    /// bit; empty before the first).
+    z: Vec<f64>,
+    gu_off: Vec<f64>,
+    /// Per step `j` and pump `k` (in [`OcpStructure::pumps`] order), at `j · n_pumps + k`.
+    flow: Vec<f64>,
+    power: Vec<Taylor2>,
+}
+
+impl PumpPoint {
+    /// The pumps of `inst` at `z` (the leading `n_z` entries of a decision vector), computed
+    /// unless they are the ones held.
+    pub fn at(&mut self, s: &OcpStructure, inst: &OcpInstance, z: &[f64]) -> &PumpPoint {
+        let z = &z[..s.n_z];
+        let same = |a: &[f64], b: &[f64]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+        };
+        if !(same(&self.z, z) && same(&self.gu_off, &inst.gu_off)) {
+            self.z.clear();
+            self.z.extend_from_slice(z);
+            self.gu_off.clone_from(&inst.gu_off);
+            self.flow.clear();
+            self.power.clear();
+            for j in 0..s.horizon {
+                for p in &s.pumps {
+                    let q = inst.pump_flow(s, z, j, p);
+                    self.flow.push(q);
+                    self.power.push(p.curve.power_kw_extended(q, p.lo, p.hi));
+                }
+            }
+        }
+        self
+    }
+
+    /// `(pump, flow, power)` at step `j`.
+    fn step<'a>(
+        &'a self,
+        s: &'a OcpStructure,
+        j: usize,
+    ) -> impl Iterator<Item = (&'a OcpPump, f64, Taylor2)> + 'a {
+        let first = j * s.pumps.len();
+        s.pumps.iter().enumerate().map(move |(k, p)| {
+            let i = first + k;
+            (p, self.flow[i], self.power[i])
+        })
     }
 }
 
@@ -917,13 +971,21 @@ impl OcpInstance {
     }
 
     pub fn objective_parts(&self, s: &OcpStructure, w: &[f64]) -> ObjectiveParts {
+        self.objective_parts_with(s, w, PumpPoint::default().at(s, self, w))
+    }
+
+    /// [`Self::objective_parts`] with the pumps at `w` (see [`PumpPoint`]).
+    pub fn objective_parts_with(
+        &self,
+        s: &OcpStructure,
+        w: &[f64],
+        pumps: &PumpPoint,
+    ) -> ObjectiveParts {
         let z = &w[..s.n_z];
         let mut parts = ObjectiveParts::default();
         for j in 0..s.horizon {
-            for p in &s.pumps {
-                let q = self.pump_flow(s, z, j, p);
-                parts.economic +=
-                    self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).value;
+            for (_, _, power) in pumps.step(s, j) {
+                parts.economic += self.econ_weight[j] * power.value;
             }
         }
         for (idx, h) in affine_rows(&s.gh_rows, z, &self.gh_off).enumerate() {
@@ -960,6 +1022,19 @@ impl OcpInstance {
         g: &mut Vec<f64>,
         scratch: &mut GradientScratch,
     ) {
+        let mut pumps = PumpPoint::default();
+        self.gradient_into_with(s, w, g, scratch, pumps.at(s, self, w));
+    }
+
+    /// [`Self::gradient_into`] with the pumps at `w` (see [`PumpPoint`]).
+    pub fn gradient_into_with(
+        &self,
+        s: &OcpStructure,
+        w: &[f64],
+        g: &mut Vec<f64>,
+        scratch: &mut GradientScratch,
+        pumps: &PumpPoint,
+    ) {
         let z = &w[..s.n_z];
         g.clear();
         g.resize(s.n_w, 0.0);
@@ -967,10 +1042,8 @@ impl OcpInstance {
         {
             let gz = &mut g[..s.n_z];
             for j in 0..s.horizon {
-                for p in &s.pumps {
-                    let q = self.pump_flow(s, z, j, p);
-                    let d1 = p.curve.power_kw_extended(q, p.lo, p.hi).d1;
-                    let scale = self.econ_weight[j] * d1;
+                for (p, _, power) in pumps.step(s, j) {
+                    let scale = self.econ_weight[j] * power.d1;
                     let (cols, vals) = s.gu_rows.row(j * s.n_inputs + p.input);
                     for (&c, v) in cols.iter().zip(vals) {
                         gz[c] += scale * v;
@@ -1016,7 +1089,22 @@ impl OcpInstance {
         h_dense: &mut Mat,
         convexification: &mut Convexification,
     ) -> Vec<f64> {
-        let z = &w[..s.n_z];
+        let mut pumps = PumpPoint::default();
+        let pumps = pumps.at(s, self, w);
+        let hessian = (regularization, with_levels);
+        self.convexified_hessian_with(s, hessian, pumps, h_dense, convexification)
+    }
+
+    /// [`Self::convexified_hessian`] (with its `(regularization, with_levels)`) with the pumps
+    /// at the point (see [`PumpPoint`]).
+    pub fn convexified_hessian_with(
+        &self,
+        s: &OcpStructure,
+        (regularization, with_levels): (f64, bool),
+        pumps: &PumpPoint,
+        h_dense: &mut Mat,
+        convexification: &mut Convexification,
+    ) -> Vec<f64> {
         h_dense.clone_from(if with_levels {
             &s.h_quad
         } else {
@@ -1027,11 +1115,9 @@ impl OcpInstance {
         negative.reset(s.n_z, s.n_z);
         let mut any_negative = false;
         for j in 0..s.horizon {
-            for p in &s.pumps {
-                let q = self.pump_flow(s, z, j, p);
-                let d2 = p.curve.power_kw_extended(q, p.lo, p.hi).d2;
+            for (p, q, power) in pumps.step(s, j) {
                 let at_bound = (q - p.lo).abs().min((p.hi - q).abs()) <= 1e-6 * (p.hi - p.lo);
-                let c = self.econ_weight[j] * d2;
+                let c = self.econ_weight[j] * power.d2;
                 let target = if c > 0.0 {
                     &mut *h_dense
                 } else if c < 0.0 && !at_bound {

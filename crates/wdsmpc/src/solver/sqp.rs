@@ -131,24 +131,28 @@ impl SqpProblem for CondensedSqp<'_> {
         (&self.s.constraints, &self.inst.b, 0)
     }
     fn objective_parts(&self, x: &[f64]) -> ObjectiveParts {
-        self.inst.objective_parts(self.s, x)
+        let mut pumps = self.ws.pumps.borrow_mut();
+        let pumps = pumps.at(self.s, self.inst, x);
+        self.inst.objective_parts_with(self.s, x, pumps)
     }
     fn gradient(&self, x: &[f64]) -> Vec<f64> {
         self.inst.gradient(self.s, x)
     }
     fn gradient_into(&mut self, x: &[f64], out: &mut Vec<f64>) {
+        let ws = &mut *self.ws;
+        let pumps = ws.pumps.get_mut().at(self.s, self.inst, x);
         self.inst
-            .gradient_into(self.s, x, out, &mut self.ws.gradient_scratch);
+            .gradient_into_with(self.s, x, out, &mut ws.gradient_scratch, pumps);
     }
     fn qp_step(&mut self, w: &[f64], aw: &[f64], g: &[f64], settings: &SqpSettings) -> QpOutcome {
         let (s, inst) = (self.s, self.inst);
-        let h_diag = inst.convexified_hessian(
+        let ws = &mut *self.ws;
+        let h_diag = inst.convexified_hessian_with(
             s,
-            w,
-            settings.hessian_regularization,
-            !self.ws.lifted,
-            &mut self.ws.h_dense,
-            &mut self.ws.convexification,
+            (settings.hessian_regularization, !ws.lifted),
+            ws.pumps.get_mut().at(s, inst, w),
+            &mut ws.h_dense,
+            &mut ws.convexification,
         );
         qp_data(s, inst, w, aw, g, &h_diag, self.ws);
         let hint = self.ws.feasible_hint.take().filter(|_| self.ws.step_form);

@@ -5,7 +5,9 @@ use super::dense_ipm::DenseIpm;
 use super::qp::{ClarabelQp, QpSolver};
 use super::settings::{QpBackend, QpFormulation, SqpSettings};
 use crate::linalg::Mat;
-use crate::ocp::{Convexification, GradientScratch, OcpStructure};
+use std::cell::RefCell;
+
+use crate::ocp::{Convexification, GradientScratch, OcpStructure, PumpPoint};
 
 pub struct SqpWorkspace {
     pub qp: Box<dyn QpSolver + Send>,
@@ -28,6 +30,10 @@ pub struct SqpWorkspace {
     pub b: Vec<f64>,
     /// The gradient's intermediate vectors, likewise.
     pub gradient_scratch: GradientScratch,
+    /// The pumps at the last point the objective, gradient or Hessian was evaluated at, for
+    /// the next of them at the same point (behind a cell: the objective is evaluated through
+    /// a shared reference).
+    pub pumps: RefCell<PumpPoint>,
 }
 
 impl SqpWorkspace {
@@ -81,6 +87,7 @@ impl SqpWorkspace {
             q: Vec::new(),
             b: Vec::new(),
             gradient_scratch: GradientScratch::default(),
+            pumps: RefCell::default(),
         }
     }
 }
