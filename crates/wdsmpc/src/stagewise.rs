@@ -34,7 +34,7 @@ pub use reduced_kkt::ReducedKkt;
 
 use crate::blocking::BlockingMap;
 use crate::linalg::{self, Mat};
-use crate::model::{JunctionBalance, TankDynamics};
+use crate::model::{JunctionBalance, TankDynamics, Taylor2};
 use crate::mpc::{SlackPenalty, Weights};
 use crate::network::Network;
 use crate::ocp::{
@@ -514,12 +514,49 @@ pub struct StagewiseWorkspace {
 }
 
 /// The inputs `u` and their increments `du` at one point (Np · nu each), and the objective's
-/// gradient in `u`, kept from one evaluation to the next.
+/// gradient in `u`, kept from one evaluation to the next. The inputs and each pump's power
+/// are those of the last point [`Evaluation::at`] was given: the objective, the gradient and
+/// the Hessian each need them, an interior-point iteration takes all three at the point its
+/// line search accepted, and so computes them once.
 #[derive(Default)]
 struct Evaluation {
+    /// The point and the instance's input offsets `u` and `power` are of (compared bit for
+    /// bit; empty before the first).
+    x: Vec<f64>,
+    offset: Vec<f64>,
     u: Vec<f64>,
+    /// Per step `j` and pump `k` (in `pumps` order), at `j · n_pumps + k`.
+    power: Vec<Taylor2>,
     du: Vec<f64>,
     gu: Vec<f64>,
+}
+
+impl Evaluation {
+    /// Makes `u` and `power` those of `inst` at `x`, unless they are already.
+    fn at(&mut self, s: &StagewiseStructure, inst: &StagewiseInstance, x: &[f64]) {
+        let same = |a: &[f64], b: &[f64]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits())
+        };
+        if same(&self.x, x) && same(&self.offset, &inst.offset) {
+            return;
+        }
+        self.x.clear();
+        self.x.extend_from_slice(x);
+        self.offset.clone_from(&inst.offset);
+        inst.inputs_into(s, x, &mut self.u);
+        self.power.clear();
+        for j in 0..s.horizon {
+            for p in &s.pumps {
+                let q = self.u[j * s.n_inputs + p.input];
+                self.power.push(p.curve.power_kw_extended(q, p.lo, p.hi));
+            }
+        }
+    }
+
+    /// Pump `k`'s power at step `j` (after [`Self::at`]).
+    fn power(&self, s: &StagewiseStructure, j: usize, k: usize) -> Taylor2 {
+        self.power[j * s.pumps.len() + k]
+    }
 }
 
 impl StagewiseInstance {
@@ -615,14 +652,11 @@ impl StagewiseInstance {
         x: &[f64],
         scratch: &mut Evaluation,
     ) -> ObjectiveParts {
-        self.inputs_into(s, x, &mut scratch.u);
-        let u = &scratch.u;
+        scratch.at(s, self, x);
         let mut parts = ObjectiveParts::default();
         for j in 0..s.horizon {
-            for p in &s.pumps {
-                let q = u[j * s.n_inputs + p.input];
-                parts.economic +=
-                    self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).value;
+            for k in 0..s.pumps.len() {
+                parts.economic += self.econ_weight[j] * scratch.power(s, j, k).value;
             }
             for t in 0..s.n_tanks {
                 let e = x[s.y_col(j, t)] - s.level_ref[t];
@@ -653,20 +687,22 @@ impl StagewiseInstance {
         g: &mut Vec<f64>,
     ) {
         let nu = s.n_inputs;
-        self.inputs_into(s, x, &mut scratch.u);
+        scratch.at(s, self, x);
         self.increments_into(s, x, &mut scratch.du);
-        let (u, du, gu) = (&scratch.u, &mut scratch.du, &mut scratch.gu);
-        du.iter_mut().for_each(|v| *v *= 2.0 * s.weights.smoothness);
+        scratch
+            .du
+            .iter_mut()
+            .for_each(|v| *v *= 2.0 * s.weights.smoothness);
         // ∂f/∂u_j (economic part), then both pulled back onto b through S and D.
+        let mut gu = std::mem::take(&mut scratch.gu);
         gu.clear();
         gu.resize(s.horizon * nu, 0.0);
         for j in 0..s.horizon {
-            for p in &s.pumps {
-                let q = u[j * nu + p.input];
-                gu[j * nu + p.input] =
-                    self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).d1;
+            for (k, p) in s.pumps.iter().enumerate() {
+                gu[j * nu + p.input] = self.econ_weight[j] * scratch.power(s, j, k).d1;
             }
         }
+        let du = &scratch.du;
         g.clear();
         g.resize(s.n_x, 0.0);
         for j in 0..s.horizon {
@@ -684,6 +720,7 @@ impl StagewiseInstance {
         for c in s.slack_col(0, 0, 0)..s.n_x {
             g[c] = s.slack.linear + 2.0 * s.slack.quadratic * x[c];
         }
+        scratch.gu = gu;
     }
 
     /// The QP Hessian's upper triangle at `x` on the structure's pattern (see the module doc
@@ -703,7 +740,7 @@ impl StagewiseInstance {
         ws: &mut StagewiseWorkspace,
     ) {
         let (nu, nb) = (s.n_inputs, s.n_blocks);
-        self.inputs_into(s, x, &mut ws.evaluation.u);
+        ws.evaluation.at(s, self, x);
         let u = &ws.evaluation.u;
         // Column k of actuator a starts at p_colptr[k·nu + a].
         let write = |values: &mut [f64], m: &Mat, a: usize, pattern: &[Vec<usize>]| {
@@ -722,7 +759,7 @@ impl StagewiseInstance {
         for a in (0..nu).filter(|&a| s.pump_of_input[a].is_none()) {
             write(&mut ws.p_values, base, a, &s.other_pattern);
         }
-        for p in &s.pumps {
+        for (k, p) in s.pumps.iter().enumerate() {
             ws.block.clone_from(base);
             negative.as_mut_slice().fill(0.0);
             let mut any_negative = false;
@@ -731,7 +768,7 @@ impl StagewiseInstance {
             concave.clear();
             for j in 0..s.horizon {
                 let q = u[j * nu + p.input];
-                let c = self.econ_weight[j] * p.curve.power_kw_extended(q, p.lo, p.hi).d2;
+                let c = self.econ_weight[j] * ws.evaluation.power(s, j, k).d2;
                 let at_bound = barrier.is_none()
                     && (q - p.lo).abs().min((p.hi - q).abs()) <= 1e-6 * (p.hi - p.lo);
                 // This step's terms are multiples of s_j s_jᵀ: the barrier's and a positive
