@@ -1036,6 +1036,63 @@ fn keep_half_of_the_curvature(
 mod tests {
     use super::*;
 
+    /// The inputs and pump powers an [`Evaluation`] keeps are those of the point and the
+    /// instance asked for: the objective, gradient and Hessian through one workspace, over
+    /// points and two instances in turn, are those of a new workspace, to the bit.
+    #[test]
+    fn a_kept_evaluation_is_that_of_the_point_and_instance_asked_for() {
+        let problem = crate::Problem::reference();
+        let (c, sc) = (&problem.controller, &problem.scenario);
+        let strategy = crate::Strategy::Idib;
+        let map = BlockingMap::new(strategy, c.horizon, c.block_lengths.as_deref()).unwrap();
+        let s = StagewiseStructure::new(
+            &problem.network,
+            sc.sample_time_h,
+            &c.weights,
+            &c.slack_penalty,
+            map,
+        );
+        let mpc = crate::mpc::Mpc::new(&problem.network, sc.sample_time_h, c, strategy).unwrap();
+        let data_a = mpc
+            .data_at(sc, 0, &sc.initial_levels_m, &sc.input_prev_m3h)
+            .unwrap();
+        // Another step from another previous input: other inputs at the same point.
+        let u_prev: Vec<f64> = (problem.network.actuators.iter())
+            .map(|a| 0.3 * a.flow_min_m3h + 0.7 * a.flow_max_m3h)
+            .collect();
+        let data_b = mpc.data_at(sc, 7, &sc.initial_levels_m, &u_prev).unwrap();
+        let (a, b) = (s.instance(data_a), s.instance(data_b));
+        let nz = s.n_blocks * s.balance.n_free();
+        let x0 = a.point_of(&s, &vec![0.0; nz]);
+        let z1: Vec<f64> = (0..nz).map(|i| 2.0 + 0.5 * i as f64).collect();
+        let x1 = a.point_of(&s, &z1);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let economic = |inst: &StagewiseInstance| inst.objective_parts(&s, &x1).economic;
+        assert_ne!(economic(&a).to_bits(), economic(&b).to_bits());
+        let evaluate = |inst: &StagewiseInstance, x: &[f64], ws: &mut StagewiseWorkspace| {
+            let parts = inst.objective_parts_in(&s, x, &mut ws.evaluation);
+            let mut g = Vec::new();
+            inst.gradient_into(&s, x, &mut ws.evaluation, &mut g);
+            inst.fill_hessian(&s, x, 1e-8, None, ws);
+            let mut out = bits(&[parts.economic, parts.safety, parts.smoothness, parts.slack]);
+            out.extend(bits(&g));
+            out.extend(bits(&ws.p_values));
+            out
+        };
+        let mut kept = s.qp_solver(&c.solver.qp);
+        for (inst, x) in [
+            (&a, &x0),
+            (&a, &x1),
+            (&b, &x1),
+            (&a, &x1),
+            (&a, &x0),
+            (&a, &x0),
+        ] {
+            let mut fresh = s.qp_solver(&c.solver.qp);
+            assert_eq!(evaluate(inst, x, &mut kept), evaluate(inst, x, &mut fresh));
+        }
+    }
+
     /// `m += c_j s_j s_jᵀ` step by step, each term as `(c_j · s_ji) · s_jk`: the sum
     /// [`OuterTerms`] reorders.
     fn step_by_step(m: &mut Mat, c: &[f64], s_terms: &[Vec<(usize, f64)>]) {

@@ -1,12 +1,12 @@
 //! What is allocated once per problem structure and reused at every SQP iteration and MPC step.
 
+use std::cell::RefCell;
+
 use super::active_set::ActiveSetQp;
 use super::dense_ipm::DenseIpm;
 use super::qp::{ClarabelQp, QpSolver};
 use super::settings::{QpBackend, QpFormulation, SqpSettings};
 use crate::linalg::Mat;
-use std::cell::RefCell;
-
 use crate::ocp::{Convexification, GradientScratch, OcpStructure, PumpPoint};
 
 pub struct SqpWorkspace {
