@@ -137,12 +137,13 @@ pub trait NewtonSystem {
     /// row `r` entering as `terms[r]`.
     fn factor(&mut self, p_values: &[f64], terms: &[RowTerm]) -> Result<(), FactorisationFailed>;
     /// Solves the last factored system for `rhs` (`n + m`) into `sol` (resized, its storage
-    /// kept); `false` when the solution is not finite.
-    fn solve_into(&mut self, rhs: &[f64], sol: &mut Vec<f64>) -> bool;
+    /// kept); `false` when the solution is not finite. `terms` are those the system was
+    /// factored with (a system may read them again rather than keep a copy).
+    fn solve_into(&mut self, terms: &[RowTerm], rhs: &[f64], sol: &mut Vec<f64>) -> bool;
     /// [`Self::solve_into`] into a new vector; `None` when the solution is not finite.
-    fn solve(&mut self, rhs: &[f64]) -> Option<Vec<f64>> {
+    fn solve(&mut self, terms: &[RowTerm], rhs: &[f64]) -> Option<Vec<f64>> {
         let mut sol = Vec::new();
-        self.solve_into(rhs, &mut sol).then_some(sol)
+        self.solve_into(terms, rhs, &mut sol).then_some(sol)
     }
     /// Whether a solve costs little next to a factorisation, so that the centrality correctors
     /// (one solve each) pay for themselves.
@@ -165,7 +166,8 @@ impl NewtonSystem for SparseKkt {
     fn factor(&mut self, p_values: &[f64], terms: &[RowTerm]) -> Result<(), FactorisationFailed> {
         SparseKkt::factor(self, p_values, |r| terms[r])
     }
-    fn solve_into(&mut self, rhs: &[f64], sol: &mut Vec<f64>) -> bool {
+    /// The rows' terms are in the factored system.
+    fn solve_into(&mut self, _: &[RowTerm], rhs: &[f64], sol: &mut Vec<f64>) -> bool {
         SparseKkt::solve_into(self, rhs, sol)
     }
     /// On the Barcelona-size network without blocking the factorisation takes 45 % of an
@@ -376,6 +378,7 @@ fn run<P: BarrierProblem>(
         let mut newton = |aim: &[f64], step: &mut Step, work: &mut NewtonWork| {
             newton_step(
                 &mut *kkt_system,
+                &terms,
                 &rows,
                 &it,
                 &primal,
@@ -642,10 +645,11 @@ struct NewtonWork {
 /// `false` when the solve fails. `rows = (n_eq, condensed, weight)`, `condensed` the rows
 /// eliminated (in order): such a row's term `w_r a_r a_rᵀ` is in the Hessian, so its
 /// right-hand side moves into the `x` block and its `dy_r = w_r (a_r dx − rhs_r)` follows from
-/// `dx`.
+/// `dx`. `terms` are the rows' terms the system was factored with.
 #[allow(clippy::too_many_arguments)]
 fn newton_step(
     kkt: &mut dyn NewtonSystem,
+    terms: &[RowTerm],
     rows_of_a: &RowMajor,
     it: &Iterate,
     primal: &[f64],
@@ -683,7 +687,7 @@ fn newton_step(
     }
     step.n = n;
     step.descent = None;
-    if !kkt.solve_into(rhs, &mut step.solution) {
+    if !kkt.solve_into(terms, rhs, &mut step.solution) {
         return false;
     }
     // `a_r dx` on the inequality rows alone (the equality rows' steps in `s` are zero), taken

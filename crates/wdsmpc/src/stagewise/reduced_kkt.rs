@@ -196,9 +196,9 @@ pub struct ReducedKkt {
     nt: usize,
     n_balance: usize,
     n_eq: usize,
-    /// The rows, and how each entered the current factorisation.
+    /// The rows (how each entered the current factorisation is the caller's: the `terms`
+    /// passed to the factorisation, passed again to each solve).
     rows: RowMajor,
-    terms: Vec<RowTerm>,
     /// `B̂`: one dense `nb × nb` block per actuator, then one 3 × 3 block (level, lower and
     /// upper band slack) per step and tank (step-major), all row-major.
     blocks: Vec<f64>,
@@ -454,7 +454,6 @@ impl ReducedKkt {
             max_steps: 0,
         };
         let reduced = SparseKkt::new(colptr, rowval, &balance, unrefined);
-        let m = rows.n_rows();
         ReducedKkt {
             n,
             n_b,
@@ -465,13 +464,6 @@ impl ReducedKkt {
             n_balance,
             n_eq,
             rows,
-            terms: vec![
-                RowTerm {
-                    coupled: false,
-                    diagonal: 1.0,
-                };
-                m
-            ],
             blocks: vec![0.0; stage_offset + 9 * np * nt],
             stage_offset,
             stage_entries,
@@ -518,17 +510,17 @@ impl ReducedKkt {
     /// Step 1 for the level, band and slack rows, in a pass over the steps and tanks: each
     /// coupled row's `a_r rhs_r / D_r` added to `rx` on its level and slacks (for each column,
     /// its rows in row order, as a pass over the rows adds them).
-    fn stage_rows_forward(&self, rhs: &[f64], rx: &mut [f64]) {
+    fn stage_rows_forward(&self, terms: &[RowTerm], rhs: &[f64], rx: &mut [f64]) {
         let (n, stages) = (self.n, self.stage_entries.len());
         let (level, slack) = (self.first_stage_row, self.first_stage_row + 4 * stages);
         let (ry, rest) = rx[n - 3 * stages..].split_at_mut(stages);
         let (rlo, rhi) = rest.split_at_mut(stages);
-        let level_rows = self.terms[level..slack]
+        let level_rows = terms[level..slack]
             .chunks_exact(4)
             .zip(rhs[n + level..n + slack].chunks_exact(4));
         let slack_rows = |side: usize| {
             let range = slack + side * stages..slack + (side + 1) * stages;
-            self.terms[range.clone()]
+            terms[range.clone()]
                 .iter()
                 .zip(&rhs[n + range.start..n + range.end])
         };
@@ -564,7 +556,13 @@ impl ReducedKkt {
     /// Step 1 back for the level, band and slack rows, in a pass over the steps and tanks at the
     /// solved levels and slacks in `sol`: each row's product `a_r dx` into `products` (indexed
     /// `r − n_eq`) and its multiplier into `sol`.
-    fn stage_rows_back(&self, rhs: &[f64], sol: &mut [f64], products: &mut [f64]) {
+    fn stage_rows_back(
+        &self,
+        terms: &[RowTerm],
+        rhs: &[f64],
+        sol: &mut [f64],
+        products: &mut [f64],
+    ) {
         let (n, stages) = (self.n, self.stage_entries.len());
         let (level, slack) = (self.first_stage_row, self.first_stage_row + 4 * stages);
         let (x, multipliers) = sol.split_at_mut(n);
@@ -581,7 +579,7 @@ impl ReducedKkt {
             .zip(level_products.chunks_exact_mut(4))
             .zip(level_multipliers.chunks_exact_mut(4))
             .zip(
-                self.terms[level..slack]
+                terms[level..slack]
                     .chunks_exact(4)
                     .zip(rhs[n + level..n + slack].chunks_exact(4)),
             )
@@ -604,7 +602,7 @@ impl ReducedKkt {
         for ((((&v, entry), p), m), (t, &rhs_r)) in slack_values
             .zip(slack_products.iter_mut())
             .zip(slack_multipliers.iter_mut())
-            .zip(self.terms[slack..].iter().zip(&rhs[n + slack..]))
+            .zip(terms[slack..].iter().zip(&rhs[n + slack..]))
         {
             let product = row_sum([entry * v]);
             *p = product;
@@ -613,7 +611,7 @@ impl ReducedKkt {
     }
 
     /// One solve through the elimination into `sol`.
-    fn solve_once(&mut self, rhs: &[f64], sol: &mut [f64]) {
+    fn solve_once(&mut self, terms: &[RowTerm], rhs: &[f64], sol: &mut [f64]) {
         let (n, nb, nu, np, nt) = (self.n, self.nb, self.nu, self.np, self.nt);
         let mut w = std::mem::take(&mut self.work);
         let n_eq = self.n_eq;
@@ -621,7 +619,7 @@ impl ReducedKkt {
         // Per inequality row: how it entered the factorisation, its right-hand side and the
         // range of its entries.
         let inequalities = || {
-            self.terms[n_eq..]
+            terms[n_eq..]
                 .iter()
                 .zip(&rhs[n + n_eq..])
                 .zip(start[n_eq..].windows(2))
@@ -640,7 +638,7 @@ impl ReducedKkt {
                 }
             }
         }
-        self.stage_rows_forward(rhs, &mut w.rx);
+        self.stage_rows_forward(terms, rhs, &mut w.rx);
         // Step 2: r̃ = r_y − G_yξ G_ξξ⁻¹ r_ξ per step and tank; step 3: RD_j, the dynamics
         // rows' right-hand sides summed up to step j.
         w.r_tilde.resize(np * nt, 0.0);
@@ -723,7 +721,7 @@ impl ReducedKkt {
         // Step 1 back: the inequality rows' products `a_r dx` and multipliers, the level, band and
         // slack rows' in a pass over the steps and tanks, then the input bounds'.
         w.row_products.resize(self.rows.n_rows() - n_eq, f64::NAN);
-        self.stage_rows_back(rhs, sol, &mut w.row_products);
+        self.stage_rows_back(terms, rhs, sol, &mut w.row_products);
         let (x, multipliers) = sol.split_at_mut(n);
         for (((t, rhs_r, range), product), multiplier) in inequalities()
             .take(n_generic)
@@ -738,7 +736,11 @@ impl ReducedKkt {
 
     /// Steps 1 and 2 of the factorisation: `B̂` block by block from the Hessian `p_values`,
     /// then `h̃` and `G_ξξ⁻¹`.
-    fn eliminate_rows_and_slacks(&mut self, p_values: &[f64]) -> Result<(), FactorisationFailed> {
+    fn eliminate_rows_and_slacks(
+        &mut self,
+        p_values: &[f64],
+        terms: &[RowTerm],
+    ) -> Result<(), FactorisationFailed> {
         self.blocks.fill(0.0);
         for (slots, &value) in self.p_slots.iter().zip(p_values) {
             self.blocks[slots[0]] += value;
@@ -746,7 +748,7 @@ impl ReducedKkt {
                 self.blocks[slots[1]] += value;
             }
         }
-        let inequalities = self.terms[self.n_eq..].iter();
+        let inequalities = terms[self.n_eq..].iter();
         for (t, &(offset, pattern)) in inequalities.zip(&self.pairs.rows) {
             if !t.coupled {
                 continue;
@@ -802,14 +804,14 @@ impl ReducedKkt {
 
 impl NewtonSystem for ReducedKkt {
     fn factor(&mut self, p_values: &[f64], terms: &[RowTerm]) -> Result<(), FactorisationFailed> {
+        assert_eq!(terms.len(), self.rows.n_rows(), "one term per row");
         let (equalities, inequalities) = terms.split_at(self.n_eq);
         let valid = equalities.iter().all(|t| t.coupled && t.diagonal == 0.0)
             && inequalities.iter().all(|t| !t.coupled || t.diagonal > 0.0);
         if !valid {
             return Err(FactorisationFailed);
         }
-        self.terms.copy_from_slice(terms);
-        self.eliminate_rows_and_slacks(p_values)?;
+        self.eliminate_rows_and_slacks(p_values, terms)?;
         self.assemble_reduced();
         self.reduced.factor(&self.reduced_values, |_| RowTerm {
             coupled: true,
@@ -817,13 +819,14 @@ impl NewtonSystem for ReducedKkt {
         })
     }
 
-    fn solve_into(&mut self, rhs: &[f64], sol: &mut Vec<f64>) -> bool {
+    fn solve_into(&mut self, terms: &[RowTerm], rhs: &[f64], sol: &mut Vec<f64>) -> bool {
+        assert_eq!(terms.len(), self.rows.n_rows(), "one term per row");
         // The solve writes every entry: a vector of the right length is not cleared first.
         if sol.len() != rhs.len() {
             sol.clear();
             sol.resize(rhs.len(), 0.0);
         }
-        self.solve_once(rhs, sol);
+        self.solve_once(terms, rhs, sol);
         linalg::all_finite(sol)
     }
     /// Each solve passes over every row to eliminate and recover them, so a corrector costs a
@@ -935,7 +938,7 @@ mod tests {
         NewtonSystem::factor(&mut reduced, p_values, terms).expect("reduced factors");
         let residual = |sol: &[f64]| newton_residual(s, p_values, terms, rhs, sol);
         let want = full.solve(rhs).expect("full solves");
-        let got = NewtonSystem::solve(&mut reduced, rhs).expect("reduced solves");
+        let got = NewtonSystem::solve(&mut reduced, terms, rhs).expect("reduced solves");
         let (rw, rg) = (residual(&want), residual(&got));
         [(want, rw), (got, rg)]
     }
@@ -1076,10 +1079,15 @@ mod tests {
         NewtonSystem::factor(&mut reduced, &p_values, &terms).expect("factors");
         let mut random = Stream(7);
         let rhs: Vec<f64> = (0..s.n_x + m).map(|_| random.next() - 0.5).collect();
-        let sol = NewtonSystem::solve(&mut reduced, &rhs).expect("solves");
+        let sol = NewtonSystem::solve(&mut reduced, &terms, &rhs).expect("solves");
         // A vector of the right length is not cleared first: the solve writes every entry.
         let mut reused = vec![f64::NAN; rhs.len()];
-        assert!(NewtonSystem::solve_into(&mut reduced, &rhs, &mut reused));
+        assert!(NewtonSystem::solve_into(
+            &mut reduced,
+            &terms,
+            &rhs,
+            &mut reused
+        ));
         assert!(reused
             .iter()
             .zip(&sol)
