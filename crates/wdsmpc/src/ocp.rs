@@ -346,6 +346,8 @@ impl PumpPoint {
             self.gu_off.clone_from(&inst.gu_off);
             self.flow.clear();
             self.power.clear();
+            self.flow.reserve(s.horizon * s.pumps.len());
+            self.power.reserve(s.horizon * s.pumps.len());
             for j in 0..s.horizon {
                 for p in &s.pumps {
                     let q = inst.pump_flow(s, z, j, p);
