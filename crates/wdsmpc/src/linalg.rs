@@ -234,6 +234,12 @@ pub fn norm_inf(x: &[f64]) -> f64 {
     lanes.iter().fold(tail, |m, lane| m.max(*lane))
 }
 
+/// Whether `a` and `b` hold the same numbers to the bit (so `0.0` and `-0.0` differ, and a NaN
+/// equals itself): for a value kept from a computation at `a`, whether it serves at `b`.
+pub fn same_bits(a: &[f64], b: &[f64]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
 /// Whether every entry of `x` is finite. The same answer as `x.iter().all(is_finite)`, in
 /// chunks whose test has no branch per entry (the compiler vectorises it): a Newton solve checks
 /// its whole solution this way.
@@ -608,6 +614,15 @@ pub fn back_substitute_transposed(l: &Mat, x: &mut [f64]) {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn same_bits_tells_signed_zeros_and_lengths_apart_and_a_nan_from_nothing() {
+        assert!(same_bits(&[], &[]));
+        assert!(same_bits(&[1.5, f64::NAN], &[1.5, f64::NAN]));
+        assert!(!same_bits(&[0.0], &[-0.0]));
+        assert!(!same_bits(&[1.0], &[1.0, 2.0]));
+        assert!(!same_bits(&[1.0], &[1.0 + f64::EPSILON]));
+    }
 
     #[test]
     fn norm_inf_is_the_plain_maximum_of_the_magnitudes() {

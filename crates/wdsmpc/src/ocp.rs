@@ -337,10 +337,7 @@ impl PumpPoint {
     /// unless they are the ones held.
     pub fn at(&mut self, s: &OcpStructure, inst: &OcpInstance, z: &[f64]) -> &PumpPoint {
         let z = &z[..s.n_z];
-        let same = |a: &[f64], b: &[f64]| {
-            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
-        };
-        if !(same(&self.z, z) && same(&self.gu_off, &inst.gu_off)) {
+        if !(linalg::same_bits(&self.z, z) && linalg::same_bits(&self.gu_off, &inst.gu_off)) {
             self.z.clear();
             self.z.extend_from_slice(z);
             self.gu_off.clone_from(&inst.gu_off);

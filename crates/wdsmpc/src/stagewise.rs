@@ -534,10 +534,7 @@ struct Evaluation {
 impl Evaluation {
     /// Makes `u` and `power` those of `inst` at `x`, unless they are already.
     fn at(&mut self, s: &StagewiseStructure, inst: &StagewiseInstance, x: &[f64]) {
-        let same = |a: &[f64], b: &[f64]| {
-            a.len() == b.len() && a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits())
-        };
-        if same(&self.x, x) && same(&self.offset, &inst.offset) {
+        if linalg::same_bits(&self.x, x) && linalg::same_bits(&self.offset, &inst.offset) {
             return;
         }
         self.x.clear();
@@ -692,20 +689,17 @@ impl StagewiseInstance {
         let nu = s.n_inputs;
         scratch.at(s, self, x);
         self.increments_into(s, x, &mut scratch.du);
-        scratch
-            .du
-            .iter_mut()
-            .for_each(|v| *v *= 2.0 * s.weights.smoothness);
+        let (power, du, gu) = (&scratch.power, &mut scratch.du, &mut scratch.gu);
+        du.iter_mut().for_each(|v| *v *= 2.0 * s.weights.smoothness);
         // ∂f/∂u_j (economic part), then both pulled back onto b through S and D.
-        let mut gu = std::mem::take(&mut scratch.gu);
         gu.clear();
         gu.resize(s.horizon * nu, 0.0);
+        let n_pumps = s.pumps.len();
         for j in 0..s.horizon {
             for (k, p) in s.pumps.iter().enumerate() {
-                gu[j * nu + p.input] = self.econ_weight[j] * scratch.power(s, j, k).d1;
+                gu[j * nu + p.input] = self.econ_weight[j] * power[j * n_pumps + k].d1;
             }
         }
-        let du = &scratch.du;
         g.clear();
         g.resize(s.n_x, 0.0);
         for j in 0..s.horizon {
@@ -723,7 +717,6 @@ impl StagewiseInstance {
         for c in s.slack_col(0, 0, 0)..s.n_x {
             g[c] = s.slack.linear + 2.0 * s.slack.quadratic * x[c];
         }
-        scratch.gu = gu;
     }
 
     /// The QP Hessian's upper triangle at `x` on the structure's pattern (see the module doc
