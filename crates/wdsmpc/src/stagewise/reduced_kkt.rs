@@ -42,7 +42,7 @@
 
 use std::collections::HashMap;
 
-use super::{OuterTerms, Row, StagewiseStructure};
+use super::{OuterTerms, Row, StagewiseStructure, LANES};
 use crate::linalg;
 use crate::solver::interior_point::NewtonSystem;
 use crate::solver::qp::{Constraints, RowMajor};
@@ -227,9 +227,11 @@ pub struct ReducedKkt {
     /// below the diagonal), row-major.
     actuator_slots: Vec<usize>,
     reduced_values: Vec<f64>,
-    /// `M_t` of one tank at a time, and that tank's `h̃` step by step.
-    m_t: Vec<f64>,
-    tank_curvature: Vec<f64>,
+    /// The tanks some free actuator feeds (those with `tank_terms`).
+    fed_tanks: Vec<usize>,
+    /// `M_t` of `LANES` tanks at a time, and those tanks' `h̃` step by step.
+    m_t: Vec<[f64; LANES]>,
+    tank_curvature: Vec<[f64; LANES]>,
     reduced: SparseKkt,
     /// Buffers of one solve.
     work: Work,
@@ -454,6 +456,7 @@ impl ReducedKkt {
             max_steps: 0,
         };
         let reduced = SparseKkt::new(colptr, rowval, &balance, unrefined);
+        let fed_tanks = (0..nt).filter(|&t| !tank_terms[t].is_empty()).collect();
         ReducedKkt {
             n,
             n_b,
@@ -478,7 +481,8 @@ impl ReducedKkt {
             tank_terms,
             actuator_slots,
             reduced_values,
-            m_t: vec![0.0; nb * nb],
+            fed_tanks,
+            m_t: Vec::with_capacity(nb * nb),
             tank_curvature: Vec::with_capacity(np),
             reduced,
             work: Work::default(),
@@ -786,17 +790,26 @@ impl ReducedKkt {
                 self.reduced_values[slot] += value;
             }
         }
-        for t in (0..nt).filter(|&t| !self.tank_terms[t].is_empty()) {
-            // `M_t = Σ_j h̃_{j,t} C_jᵀ C_j`, over the nonzeros of each `C_j` (the terms left out
-            // are exact zeros).
+        // `LANES` tanks at a time: `M_t = Σ_j h̃_{j,t} C_jᵀ C_j` for each, over the nonzeros of
+        // each `C_j` (the terms left out are exact zeros), side by side; then each tank's terms
+        // in tank order.
+        for tanks in self.fed_tanks.chunks(LANES) {
             self.tank_curvature.clear();
-            self.tank_curvature
-                .extend(self.curvature.iter().skip(t).step_by(nt).copied());
-            self.m_t.fill(0.0);
+            self.tank_curvature.extend((0..self.np).map(|j| {
+                let mut lanes = [0.0; LANES];
+                for (lane, &t) in lanes.iter_mut().zip(tanks) {
+                    *lane = self.curvature[j * nt + t];
+                }
+                lanes
+            }));
+            self.m_t.clear();
+            self.m_t.resize(self.nb * self.nb, [0.0; LANES]);
             self.cumulative_outer
-                .add_to(&mut self.m_t, &self.tank_curvature);
-            for term in &self.tank_terms[t] {
-                self.reduced_values[term.slot] += term.coefficient * self.m_t[term.ik];
+                .add_to_lanes(&mut self.m_t, &self.tank_curvature);
+            for (l, &t) in tanks.iter().enumerate() {
+                for term in &self.tank_terms[t] {
+                    self.reduced_values[term.slot] += term.coefficient * self.m_t[term.ik][l];
+                }
             }
         }
     }
