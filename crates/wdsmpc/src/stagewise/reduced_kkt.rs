@@ -203,10 +203,14 @@ pub struct ReducedKkt {
     /// upper band slack) per step and tank (step-major), all row-major.
     blocks: Vec<f64>,
     stage_offset: usize,
-    /// Per step and tank (step-major), the entries of its six inequality rows
-    /// ([`stage_entries`]), which a solve handles in passes over the steps and tanks; the rows
-    /// before `first_stage_row` (the input bounds) go through the passes over the rows.
-    stage_entries: Vec<[f64; 8]>,
+    /// The entries of the six inequality rows of every step and tank ([`stage_entries`]; the
+    /// structure gives each step and tank the same, `new` checks it), which a solve handles in
+    /// passes over the steps and tanks: one copy, where one per step and tank streamed
+    /// 64 bytes more per step and tank through each pass. The rows before `first_stage_row`
+    /// (the input bounds) go through the passes over the rows.
+    stage_entries: [f64; 8],
+    /// `np · nt`.
+    stages: usize,
     first_stage_row: usize,
     /// Per entry of the Hessian's pattern, its slot in `blocks` and its mirror's (or `NONE`).
     p_slots: Vec<[usize; 2]>,
@@ -318,9 +322,16 @@ impl ReducedKkt {
                 && n == n_b + 3 * stages,
             "stage-wise column layout"
         );
-        let stage_entries: Vec<[f64; 8]> = (0..stages)
+        let every_stage_entries: Vec<[f64; 8]> = (0..stages)
             .map(|k| stage_entries(&rows, first_stage_row, stages, k, stage_cols[k]))
             .collect();
+        let stage_entries = every_stage_entries.first().copied().unwrap_or([0.0; 8]);
+        assert!(
+            every_stage_entries
+                .iter()
+                .all(|e| linalg::same_bits(e, &stage_entries)),
+            "stage-wise row layout: the level, band and slack rows differ between stages"
+        );
         let same_group = |c1: usize, c2: usize| places[c1].offset == places[c2].offset;
         let mut p_slots = Vec::with_capacity(s.p_rowval.len());
         for c in 0..n {
@@ -470,6 +481,7 @@ impl ReducedKkt {
             blocks: vec![0.0; stage_offset + 9 * np * nt],
             stage_offset,
             stage_entries,
+            stages,
             first_stage_row,
             p_slots,
             pairs,
@@ -515,7 +527,7 @@ impl ReducedKkt {
     /// coupled row's `a_r rhs_r / D_r` added to `rx` on its level and slacks (for each column,
     /// its rows in row order, as a pass over the rows adds them).
     fn stage_rows_forward(&self, terms: &[RowTerm], rhs: &[f64], rx: &mut [f64]) {
-        let (n, stages) = (self.n, self.stage_entries.len());
+        let (n, stages, e) = (self.n, self.stages, &self.stage_entries);
         let (level, slack) = (self.first_stage_row, self.first_stage_row + 4 * stages);
         let (ry, rest) = rx[n - 3 * stages..].split_at_mut(stages);
         let (rlo, rhi) = rest.split_at_mut(stages);
@@ -528,10 +540,9 @@ impl ReducedKkt {
                 .iter()
                 .zip(&rhs[n + range.start..n + range.end])
         };
-        for (((((terms, rhs4), (tl, rl)), (th, rh)), e), (y, (lo, hi))) in level_rows
+        for ((((terms, rhs4), (tl, rl)), (th, rh)), (y, (lo, hi))) in level_rows
             .zip(slack_rows(0))
             .zip(slack_rows(1))
-            .zip(&self.stage_entries)
             .zip(ry.iter_mut().zip(rlo.iter_mut().zip(rhi.iter_mut())))
         {
             if let Some(s) = carried(&terms[0], rhs4[0]) {
@@ -567,7 +578,7 @@ impl ReducedKkt {
         sol: &mut [f64],
         products: &mut [f64],
     ) {
-        let (n, stages) = (self.n, self.stage_entries.len());
+        let (n, stages, e) = (self.n, self.stages, &self.stage_entries);
         let (level, slack) = (self.first_stage_row, self.first_stage_row + 4 * stages);
         let (x, multipliers) = sol.split_at_mut(n);
         let (y, rest) = x[n - 3 * stages..].split_at(stages);
@@ -576,10 +587,9 @@ impl ReducedKkt {
             products[level - self.n_eq..].split_at_mut(4 * stages);
         let (level_multipliers, slack_multipliers) = multipliers[level..].split_at_mut(4 * stages);
         // The level and band rows, four per step and tank.
-        for ((((e, (&y, (&lo, &hi))), p4), m4), (terms, rhs4)) in self
-            .stage_entries
+        for ((((&y, (&lo, &hi)), p4), m4), (terms, rhs4)) in y
             .iter()
-            .zip(y.iter().zip(lo.iter().zip(hi)))
+            .zip(lo.iter().zip(hi))
             .zip(level_products.chunks_exact_mut(4))
             .zip(level_multipliers.chunks_exact_mut(4))
             .zip(
@@ -600,9 +610,8 @@ impl ReducedKkt {
             }
         }
         // The slacks' rows, the lower slacks' first.
-        let slack_values = lo.iter().zip(self.stage_entries.iter().map(|e| e[6]));
-        let slack_values =
-            slack_values.chain(hi.iter().zip(self.stage_entries.iter().map(|e| e[7])));
+        let slack_values = lo.iter().map(|v| (v, e[6]));
+        let slack_values = slack_values.chain(hi.iter().map(|v| (v, e[7])));
         for ((((&v, entry), p), m), (t, &rhs_r)) in slack_values
             .zip(slack_products.iter_mut())
             .zip(slack_multipliers.iter_mut())
