@@ -330,8 +330,9 @@ fn run<P: BarrierProblem>(
         // How each row enters the Newton system: a condensed row is left out, an equality row
         // has no diagonal, an inequality row `s_r / y_r`.
         terms.clear();
-        terms.extend((0..m).map(|r| {
-            if condensed[r] {
+        let rows_s_y = condensed.iter().zip(&it.s).zip(&it.y).enumerate();
+        terms.extend(rows_s_y.map(|(r, ((&left_out, s), y))| {
+            if left_out {
                 RowTerm {
                     coupled: false,
                     diagonal: 1.0,
@@ -339,7 +340,7 @@ fn run<P: BarrierProblem>(
             } else {
                 RowTerm {
                     coupled: true,
-                    diagonal: if r < n_eq { 0.0 } else { it.s[r] / it.y[r] },
+                    diagonal: if r < n_eq { 0.0 } else { s / y },
                 }
             }
         }));
@@ -397,8 +398,8 @@ fn run<P: BarrierProblem>(
         }
         let alpha_p = to_boundary(&it.s[n_eq..], &affine.ds[n_eq..], 1.0);
         let alpha_d = to_boundary(&it.y[n_eq..], &affine.dy()[n_eq..], 1.0);
-        let mu_affine = (n_eq..m)
-            .map(|r| (it.s[r] + alpha_p * affine.ds[r]) * (it.y[r] + alpha_d * affine.dy()[r]))
+        let mu_affine = inequalities(&it, &affine, n_eq)
+            .map(|(s, y, ds, dy)| (s + alpha_p * ds) * (y + alpha_d * dy))
             .sum::<f64>()
             / n_ineq;
         let sigma = (mu_affine / mu).clamp(0.0, 1.0).powi(3).max(SIGMA_MIN);
@@ -407,14 +408,16 @@ fn run<P: BarrierProblem>(
         let target = (sigma * mu).max(floor);
         // Corrector: towards σμ, with the predictor's second-order term; where the correction
         // spoils descent, the plain Newton step towards σμ.
-        let affine_dy = affine.dy();
-        fill_aims(&mut aim, n_eq, m, |r| {
-            it.s[r] + (affine.ds[r] * affine_dy[r] - target) / it.y[r]
-        });
+        fill_aims(
+            &mut aim,
+            n_eq,
+            inequalities(&it, &affine, n_eq).map(|(s, y, ds, dy)| s + (ds * dy - target) / y),
+        );
         let mut solved =
             newton(&aim, &mut step, &mut work) && descends(&g, &mut step, &it.s, target, n_eq);
         if !solved {
-            fill_aims(&mut aim, n_eq, m, |r| it.s[r] - target / it.y[r]);
+            let s_y = it.s[n_eq..].iter().zip(&it.y[n_eq..]);
+            fill_aims(&mut aim, n_eq, s_y.map(|(s, y)| s - target / y));
             solved = newton(&aim, &mut step, &mut work);
         }
         if !solved {
@@ -440,18 +443,22 @@ fn run<P: BarrierProblem>(
             }
             let trial = (CORRECTOR_REACH.0 * alpha + CORRECTOR_REACH.1).min(1.0);
             let (low, high) = (CENTRALITY_BAND.0 * target, CENTRALITY_BAND.1 * target);
-            let step_dy = step.dy();
-            fill_aims(&mut other_aim, n_eq, m, |r| {
-                let v = (it.s[r] + trial * step.ds[r]) * (it.y[r] + trial * step_dy[r]);
-                let t = if v < low {
-                    low - v
-                } else if v > high {
-                    (high - v).max(-high)
-                } else {
-                    0.0
-                };
-                aim[r] - t / it.y[r]
-            });
+            let rows = inequalities(&it, &step, n_eq).zip(&aim[n_eq..]);
+            fill_aims(
+                &mut other_aim,
+                n_eq,
+                rows.map(|((s, y, ds, dy), aim)| {
+                    let v = (s + trial * ds) * (y + trial * dy);
+                    let t = if v < low {
+                        low - v
+                    } else if v > high {
+                        (high - v).max(-high)
+                    } else {
+                        0.0
+                    };
+                    aim - t / y
+                }),
+            );
             if !(newton(&other_aim, &mut candidate, &mut work)
                 && descends(&g, &mut candidate, &it.s, target, n_eq))
             {
@@ -716,12 +723,27 @@ fn newton_step(
     true
 }
 
-/// `buf[r] = aim(r)` on the inequality rows `n_eq..m`, zero on the equality rows (which have
-/// no aim).
-fn fill_aims(buf: &mut Vec<f64>, n_eq: usize, m: usize, aim: impl Fn(usize) -> f64) {
+/// `buf` the `aims` of the inequality rows `n_eq..m` in order, after zeros on the equality rows
+/// (which have no aim).
+fn fill_aims(buf: &mut Vec<f64>, n_eq: usize, aims: impl Iterator<Item = f64>) {
     buf.clear();
     buf.resize(n_eq, 0.0);
-    buf.extend((n_eq..m).map(aim));
+    buf.extend(aims);
+}
+
+/// `(s_r, y_r, ds_r, dy_r)` of the iterate and the step on the inequality rows `n_eq..`, in
+/// row order.
+fn inequalities<'a>(
+    it: &'a Iterate,
+    step: &'a Step,
+    n_eq: usize,
+) -> impl Iterator<Item = (f64, f64, f64, f64)> + 'a {
+    let (s, y) = (&it.s[n_eq..], &it.y[n_eq..]);
+    let (ds, dy) = (&step.ds[n_eq..], &step.dy()[n_eq..]);
+    s.iter()
+        .zip(y)
+        .zip(ds.iter().zip(dy))
+        .map(|((&s, &y), (&ds, &dy))| (s, y, ds, dy))
 }
 
 /// The longest step [`solve_from`] extrapolates to, in multiples of the Newton step.
