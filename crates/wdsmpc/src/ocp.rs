@@ -385,16 +385,17 @@ pub struct KktResiduals {
 
 impl KktResiduals {
     /// The residuals at gradient `g`, `Aᵀy`, row residuals `r = A x − b` and multipliers `y`,
-    /// of which the first `n_equalities` rows are equalities (free multipliers, `|r|` counts).
+    /// of which the first `n_equalities` rows are equalities (free multipliers, `|r|` counts);
+    /// `b_norm` is `‖b‖∞` (for a caller that tests many points of one `b`).
     pub fn of(
         g: &[f64],
         aty: &[f64],
         r: &[f64],
         y: &[f64],
         n_equalities: usize,
-        b: &[f64],
+        b_norm: f64,
     ) -> Self {
-        Self::of_rows(g, aty, r.iter().copied(), y, n_equalities, b)
+        Self::of_rows_scaled(g, aty, r.iter().copied(), y, n_equalities, b_norm)
     }
 
     /// [`Self::of`] with the row residuals `r` computed on the way (the same values, without
@@ -406,6 +407,17 @@ impl KktResiduals {
         y: &[f64],
         n_equalities: usize,
         b: &[f64],
+    ) -> Self {
+        Self::of_rows_scaled(g, aty, r, y, n_equalities, linalg::norm_inf(b))
+    }
+
+    fn of_rows_scaled(
+        g: &[f64],
+        aty: &[f64],
+        r: impl Iterator<Item = f64>,
+        y: &[f64],
+        n_equalities: usize,
+        b_norm: f64,
     ) -> Self {
         let gscale = 1.0 + linalg::norm_inf(g);
         let stationarity = g
@@ -424,7 +436,7 @@ impl KktResiduals {
         }
         KktResiduals {
             stationarity: stationarity / gscale,
-            primal: primal.max(0.0) / (1.0 + linalg::norm_inf(b)),
+            primal: primal.max(0.0) / (1.0 + b_norm),
             complementarity: comp / gscale,
             dual: dual.max(0.0) / gscale,
         }

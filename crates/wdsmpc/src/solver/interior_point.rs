@@ -285,6 +285,7 @@ fn run<P: BarrierProblem>(
     } = from;
     let mut info = SqpInfo::default();
     let mut status = SqpStatus::MaxIterations;
+    let b_norm = linalg::norm_inf(&b);
     let condensed = p.condensed_rows().to_vec();
     let condensed_list: Vec<usize> = (0..m).filter(|&r| condensed[r]).collect();
     let mut kkt: KktResiduals;
@@ -303,7 +304,7 @@ fn run<P: BarrierProblem>(
         p.gradient_into(&it.x, &mut g);
         rows.residuals_into(&it.x, &b, &mut residual);
         a.tmul_into(&it.y, &mut dual);
-        kkt = KktResiduals::of(&g, &dual, &residual, &it.y, n_eq, &b);
+        kkt = KktResiduals::of(&g, &dual, &residual, &it.y, n_eq, b_norm);
         let allowed = gap_allowed(objective, settings.kkt_tolerance);
         let gap_now = gap(&it, n_eq);
         if kkt.max() <= settings.kkt_tolerance && gap_now <= allowed {
