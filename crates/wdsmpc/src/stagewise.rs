@@ -1027,7 +1027,7 @@ impl OuterTerms {
     /// `blocks` (per entry of the block) gains `Σ_j c[j][l] s_j s_jᵀ`. A block's entry is a chain
     /// of dependent additions, one per step; the lanes' chains are independent, so four of them
     /// take about as long as one (on Barcelona idib, the pumps' Hessian blocks and the tanks'
-    /// `M_t` in the reduced system: 3.0 % fewer instructions in the interior point than one
+    /// `M_t` in the reduced system: 2.8 % fewer instructions in the interior point than one
     /// block at a time). A step with `c_j = 0` adds zeros: the block is the same as without its
     /// terms, up to the sign of an entry that is zero.
     fn add_to_lanes(&self, blocks: &mut [[f64; LANES]], c: &[[f64; LANES]]) {

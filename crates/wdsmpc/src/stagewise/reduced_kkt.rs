@@ -209,8 +209,6 @@ pub struct ReducedKkt {
     /// 64 bytes more per step and tank through each pass. The rows before `first_stage_row`
     /// (the input bounds) go through the passes over the rows.
     stage_entries: [f64; 8],
-    /// `np · nt`.
-    stages: usize,
     first_stage_row: usize,
     /// Per entry of the Hessian's pattern, its slot in `blocks` and its mirror's (or `NONE`).
     p_slots: Vec<[usize; 2]>,
@@ -481,7 +479,6 @@ impl ReducedKkt {
             blocks: vec![0.0; stage_offset + 9 * np * nt],
             stage_offset,
             stage_entries,
-            stages,
             first_stage_row,
             p_slots,
             pairs,
@@ -527,7 +524,7 @@ impl ReducedKkt {
     /// coupled row's `a_r rhs_r / D_r` added to `rx` on its level and slacks (for each column,
     /// its rows in row order, as a pass over the rows adds them).
     fn stage_rows_forward(&self, terms: &[RowTerm], rhs: &[f64], rx: &mut [f64]) {
-        let (n, stages, e) = (self.n, self.stages, &self.stage_entries);
+        let (n, stages, e) = (self.n, self.np * self.nt, &self.stage_entries);
         let (level, slack) = (self.first_stage_row, self.first_stage_row + 4 * stages);
         let (ry, rest) = rx[n - 3 * stages..].split_at_mut(stages);
         let (rlo, rhi) = rest.split_at_mut(stages);
@@ -578,7 +575,7 @@ impl ReducedKkt {
         sol: &mut [f64],
         products: &mut [f64],
     ) {
-        let (n, stages, e) = (self.n, self.stages, &self.stage_entries);
+        let (n, stages, e) = (self.n, self.np * self.nt, &self.stage_entries);
         let (level, slack) = (self.first_stage_row, self.first_stage_row + 4 * stages);
         let (x, multipliers) = sol.split_at_mut(n);
         let (y, rest) = x[n - 3 * stages..].split_at(stages);
