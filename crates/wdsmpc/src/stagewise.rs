@@ -802,18 +802,9 @@ impl StagewiseInstance {
             }
             for (l, p) in pumps.iter().enumerate() {
                 let any_negative = any_negative[l];
-                let lane = |v: &[f64; LANES]| v[l];
-                let block = ws.block.as_mut_slice();
-                block
-                    .iter_mut()
-                    .zip(&lanes.blocks)
-                    .for_each(|(b, v)| *b = lane(v));
+                copy_lane(&lanes.blocks, l, ws.block.as_mut_slice());
                 if any_negative {
-                    let negative = negative.as_mut_slice();
-                    negative
-                        .iter_mut()
-                        .zip(&lanes.negatives)
-                        .for_each(|(b, v)| *b = lane(v));
+                    copy_lane(&lanes.negatives, l, negative.as_mut_slice());
                 }
                 if any_negative && barrier.is_some() && ws.exact_curvature {
                     linalg::axpy(1.0, negative.as_slice(), ws.block.as_mut_slice());
@@ -990,6 +981,11 @@ struct Lanes {
     /// Per entry of an `nb × nb` block (row-major), each lane's block and concave part.
     blocks: Vec<[f64; LANES]>,
     negatives: Vec<[f64; LANES]>,
+}
+
+/// Lane `l` of `lanes` into `out`, entry by entry.
+fn copy_lane(lanes: &[[f64; LANES]], l: usize, out: &mut [f64]) {
+    out.iter_mut().zip(lanes).for_each(|(v, lane)| *v = lane[l]);
 }
 
 impl OuterTerms {

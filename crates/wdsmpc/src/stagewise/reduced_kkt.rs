@@ -320,14 +320,10 @@ impl ReducedKkt {
                 && n == n_b + 3 * stages,
             "stage-wise column layout"
         );
-        let every_stage_entries: Vec<[f64; 8]> = (0..stages)
-            .map(|k| stage_entries(&rows, first_stage_row, stages, k, stage_cols[k]))
-            .collect();
-        let stage_entries = every_stage_entries.first().copied().unwrap_or([0.0; 8]);
+        let entries_of = |k: usize| stage_entries(&rows, first_stage_row, stages, k, stage_cols[k]);
+        let stage_entries = if stages > 0 { entries_of(0) } else { [0.0; 8] };
         assert!(
-            every_stage_entries
-                .iter()
-                .all(|e| linalg::same_bits(e, &stage_entries)),
+            (0..stages).all(|k| linalg::same_bits(&entries_of(k), &stage_entries)),
             "stage-wise row layout: the level, band and slack rows differ between stages"
         );
         let same_group = |c1: usize, c2: usize| places[c1].offset == places[c2].offset;
