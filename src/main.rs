@@ -19,9 +19,9 @@ use wdsmpc::{config, output, Problem, Strategy};
 /// controller's helper thread, each start of a reference idib step took about a third longer
 /// under glibc's allocator than when the two ran one after the other on one thread (a start
 /// then allocated some 700 times per step); under mimalloc each takes as long side by side as
-/// alone (see the README's speed section). Built without transparent huge pages (`no_thp`):
-/// with them a Barcelona idib loop's peak memory went from 39 MiB (glibc) to 96 MiB, without
-/// them to 50 MiB.
+/// alone (`docs/performance-log.md`, under the reference network). Built without transparent
+/// huge pages (`no_thp`): with them a Barcelona idib loop's peak memory went from 39 MiB
+/// (glibc) to 96 MiB, without them to 50 MiB.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
