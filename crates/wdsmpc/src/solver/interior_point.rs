@@ -738,7 +738,10 @@ fn newton_step(
         carried.push(weight[r] * row_rhs);
         rhs[n + r] = 0.0;
     }
-    let column_entries = condensed.start.windows(2).map(|w| &condensed.entries[w[0]..w[1]]);
+    let column_entries = condensed
+        .start
+        .windows(2)
+        .map(|w| &condensed.entries[w[0]..w[1]]);
     for (&c, entries) in condensed.columns.iter().zip(column_entries) {
         let mut sum = rhs[c];
         for &(k, v) in entries {
