@@ -287,7 +287,7 @@ fn run<P: BarrierProblem>(
     let mut status = SqpStatus::MaxIterations;
     let b_norm = linalg::norm_inf(&b);
     let condensed = p.condensed_rows().to_vec();
-    let condensed_rows = CondensedRows::of(&rows, &condensed);
+    let condensed_list: Vec<usize> = (0..m).filter(|&r| condensed[r]).collect();
     let mut kkt: KktResiduals;
     let mut converged = false;
     // The iteration's vectors, kept from one iteration to the next.
@@ -385,7 +385,7 @@ fn run<P: BarrierProblem>(
                 &it,
                 &primal,
                 &dual,
-                (n_eq, &condensed_rows, &weight),
+                (n_eq, &condensed_list, &weight),
                 aim,
                 work,
                 step,
@@ -638,58 +638,11 @@ impl Step {
     }
 }
 
-/// The rows left out of the Newton system (the problem's [`BarrierProblem::condensed_rows`]),
-/// in order, and their entries column by column: each column's entries in the order of the
-/// rows, as `(index in the list of rows, value)`.
-///
-/// A step carries each such row's right-hand side into the `x` block along `a_r`. Many rows
-/// reach the same few columns (a pump's bounds at every step of a block reach its block's
-/// entries), so row by row each addition waits on the last one's store to that column; column
-/// by column the sum stays in a register. The additions per column are the same, in the same
-/// order, so the result is the same to the bit; on Barcelona idib at Np = 168 the carry had
-/// taken 6 % of the loop.
-struct CondensedRows {
-    rows: Vec<usize>,
-    columns: Vec<usize>,
-    /// Column `columns[k]`'s entries are `entries[start[k]..start[k + 1]]`.
-    start: Vec<usize>,
-    entries: Vec<(usize, f64)>,
-}
-
-impl CondensedRows {
-    fn of(rows_of_a: &RowMajor, condensed: &[bool]) -> Self {
-        let rows: Vec<usize> = (0..condensed.len()).filter(|&r| condensed[r]).collect();
-        let mut by_column: std::collections::BTreeMap<usize, Vec<(usize, f64)>> =
-            std::collections::BTreeMap::new();
-        for (k, &r) in rows.iter().enumerate() {
-            let (cols, vals) = rows_of_a.row(r);
-            for (&c, &v) in cols.iter().zip(vals) {
-                by_column.entry(c).or_default().push((k, v));
-            }
-        }
-        let mut out = CondensedRows {
-            rows,
-            columns: Vec::with_capacity(by_column.len()),
-            start: vec![0],
-            entries: Vec::new(),
-        };
-        for (c, entries) in by_column {
-            out.columns.push(c);
-            out.entries.extend(entries);
-            out.start.push(out.entries.len());
-        }
-        out
-    }
-}
-
 /// What [`newton_step`] writes on its way, kept from one step to the next.
 #[derive(Default)]
 struct NewtonWork {
     /// The condensed rows' right-hand sides, in the order of their list.
     condensed_rhs: Vec<f64>,
-    /// Those right-hand sides times the rows' weights, which the `x` block receives along
-    /// each row.
-    carried: Vec<f64>,
     rhs: Vec<f64>,
     /// `a_r dx` on the inequality rows, where the system does not hand them over.
     adx: Vec<f64>,
@@ -709,7 +662,7 @@ fn newton_step(
     it: &Iterate,
     primal: &[f64],
     dual: &[f64],
-    rows: (usize, &CondensedRows, &[f64]),
+    rows: (usize, &[usize], &[f64]),
     aim: &[f64],
     work: &mut NewtonWork,
     step: &mut Step,
@@ -718,7 +671,6 @@ fn newton_step(
     let n = it.x.len();
     let NewtonWork {
         condensed_rhs,
-        carried,
         rhs,
         adx,
     } = work;
@@ -731,23 +683,15 @@ fn newton_step(
     // The condensed rows' right-hand sides, carried into the x block (Σ_r w_r rhs_r a_r) and
     // kept for their `dy` below; their own entries are zero.
     condensed_rhs.clear();
-    carried.clear();
-    for &r in &condensed.rows {
+    for &r in condensed {
         let row_rhs = rhs[n + r];
         condensed_rhs.push(row_rhs);
-        carried.push(weight[r] * row_rhs);
-        rhs[n + r] = 0.0;
-    }
-    let column_entries = condensed
-        .start
-        .windows(2)
-        .map(|w| &condensed.entries[w[0]..w[1]]);
-    for (&c, entries) in condensed.columns.iter().zip(column_entries) {
-        let mut sum = rhs[c];
-        for &(k, v) in entries {
-            sum += v * carried[k];
+        let (cols, vals) = rows_of_a.row(r);
+        let carried = weight[r] * row_rhs;
+        for (&c, v) in cols.iter().zip(vals) {
+            rhs[c] += v * carried;
         }
-        rhs[c] = sum;
+        rhs[n + r] = 0.0;
     }
     step.n = n;
     step.descent = None;
@@ -769,7 +713,7 @@ fn newton_step(
             adx
         }
     };
-    for (&r, row_rhs) in condensed.rows.iter().zip(condensed_rhs.iter()) {
+    for (&r, row_rhs) in condensed.iter().zip(condensed_rhs.iter()) {
         let product = if r < n_eq { 0.0 } else { products[r - n_eq] };
         dy[r] = weight[r] * (product - row_rhs);
     }
