@@ -32,6 +32,8 @@ mod reduced_kkt;
 
 pub use reduced_kkt::ReducedKkt;
 
+use std::sync::Arc;
+
 use crate::blocking::BlockingMap;
 use crate::linalg::{self, Mat};
 use crate::model::{JunctionBalance, TankDynamics, Taylor2};
@@ -42,7 +44,7 @@ use crate::ocp::{
 };
 use crate::solver::interior_point::{BarrierProblem, NewtonSystem, Unfinished, BARRIER_REFINEMENT};
 use crate::solver::ordering::StagedOrdering;
-use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome};
+use crate::solver::qp::{ClarabelQp, Constraints, QpOutcome, RowMajor};
 use crate::solver::settings::{KktForm, QpSettings, SqpSettings};
 use crate::solver::sparse_kkt::SparseKkt;
 use crate::solver::sqp::SqpProblem;
@@ -93,8 +95,11 @@ pub struct StagewiseStructure {
     d_terms: Vec<Vec<(usize, f64)>>,
     /// `2 w_Δ DᵀD` (nb × nb), the smoothness part of every `M_a`.
     smoothness_block: Mat,
-    /// The constraint rows: `n_equalities` equalities first, then `A x ≤ b`.
-    pub constraints: Constraints,
+    /// The constraint rows: `n_equalities` equalities first, then `A x ≤ b`; and the same
+    /// rows stored row by row. Shared with every start's interior-point run and Newton system,
+    /// which read them and copied them before (at Np = 168 two copies per start).
+    pub constraints: Arc<Constraints>,
+    pub row_major: Arc<RowMajor>,
     pub n_equalities: usize,
     rows: Vec<Row>,
     /// Upper-triangle CSC pattern of the Hessian.
@@ -195,7 +200,8 @@ impl StagewiseStructure {
             s_terms,
             d_terms,
             smoothness_block,
-            constraints: Constraints::from_rows(0, &[]),
+            constraints: Arc::new(Constraints::from_rows(0, &[])),
+            row_major: Arc::new(Constraints::from_rows(0, &[]).rows()),
             n_equalities: 0,
             rows: Vec::new(),
             p_colptr: Vec::new(),
@@ -323,7 +329,9 @@ impl StagewiseStructure {
             rows.push(vec![(c, -1.0)]);
             kinds.push(Row::SlackNonNegative);
         }
-        self.constraints = Constraints::from_rows(self.n_x, &rows);
+        let constraints = Constraints::from_rows(self.n_x, &rows);
+        self.row_major = Arc::new(constraints.rows());
+        self.constraints = Arc::new(constraints);
         self.pump_bound = kinds
             .iter()
             .map(|k| match *k {
@@ -441,29 +449,13 @@ impl StagewiseStructure {
         }
     }
 
-    /// A fresh QP backend for this structure.
+    /// A fresh workspace for this structure, its SQP's QP backends to be made from `settings`
+    /// at their first use.
     pub fn qp_solver(&self, settings: &QpSettings) -> StagewiseWorkspace {
         StagewiseWorkspace {
-            qp: ClarabelQp::sparse(
-                self.p_colptr.clone(),
-                self.p_rowval.clone(),
-                self.constraints.clone(),
-                self.n_equalities,
-                settings.clone(),
-            ),
-            guess: settings
-                .working_set
-                .enabled(self.constraints.n_rows())
-                .then(|| {
-                    WorkingSetQp::new(
-                        self.p_colptr.clone(),
-                        self.p_rowval.clone(),
-                        self.constraints.clone(),
-                        self.n_equalities,
-                        settings.tolerance,
-                    )
-                    .over_stages(self.kkt_ordering.clone())
-                }),
+            qp_settings: settings.clone(),
+            working_set_on: self.working_set_enabled(settings),
+            sqp_backends: None,
             barrier_kkt: None,
             p_values: vec![0.0; self.p_rowval.len()],
             block: Mat::zeros(self.n_blocks, self.n_blocks),
@@ -477,20 +469,62 @@ impl StagewiseStructure {
             unfinished: None,
         }
     }
+
+    /// The SQP's QP backends: Clarabel on the Hessian's pattern, and the working-set solver
+    /// where `settings` asks for it. Each holds its own copy of the rows.
+    fn sqp_backends(&self, settings: &QpSettings) -> SqpBackends {
+        SqpBackends {
+            qp: ClarabelQp::sparse(
+                self.p_colptr.clone(),
+                self.p_rowval.clone(),
+                Constraints::clone(&self.constraints),
+                self.n_equalities,
+                settings.clone(),
+            ),
+            guess: self.working_set_enabled(settings).then(|| {
+                WorkingSetQp::new(
+                    self.p_colptr.clone(),
+                    self.p_rowval.clone(),
+                    Constraints::clone(&self.constraints),
+                    self.n_equalities,
+                    settings.tolerance,
+                )
+                .over_stages(self.kkt_ordering.clone())
+            }),
+        }
+    }
+
+    fn working_set_enabled(&self, settings: &QpSettings) -> bool {
+        settings.working_set.enabled(self.constraints.n_rows())
+    }
 }
 
 impl StagewiseWorkspace {
-    /// What the working-set solves did (`None` where `qp.working_set` is off).
+    /// What the working-set solves did (`None` where `qp.working_set` is off; all zero before
+    /// the SQP's first QP).
     pub fn working_set_stats(&self) -> Option<WorkingSetStats> {
-        self.guess.as_ref().map(WorkingSetQp::stats)
+        match &self.sqp_backends {
+            Some(backends) => backends.guess.as_ref().map(WorkingSetQp::stats),
+            None => self.working_set_on.then(WorkingSetStats::default),
+        }
     }
+}
+
+/// The SQP's QP backends of one workspace, made at the SQP's first QP: the interior point,
+/// which solves the stage-wise OCP unless it fails, needs neither.
+struct SqpBackends {
+    qp: ClarabelQp,
+    /// The last QP's working set, tried before Clarabel (`qp.working_set`).
+    guess: Option<WorkingSetQp>,
 }
 
 /// The stage-wise QP backend and the buffers reused at every SQP iteration.
 pub struct StagewiseWorkspace {
-    qp: ClarabelQp,
-    /// The last QP's working set, tried before Clarabel (`qp.working_set`).
-    guess: Option<WorkingSetQp>,
+    /// The settings the SQP's QP backends are made with, whether they include the working-set
+    /// solver, and the backends once made.
+    qp_settings: QpSettings,
+    working_set_on: bool,
+    sqp_backends: Option<SqpBackends>,
     /// The interior-point method's Newton system, made at its first use.
     barrier_kkt: Option<BarrierKkt>,
     p_values: Vec<f64>,
@@ -854,7 +888,8 @@ impl SqpProblem for StagewiseSqp<'_> {
     /// A new start's first QP goes to Clarabel: its active rows differ from those of the last
     /// QP solved (of the previous step or another start) in too many places.
     fn begin(&mut self) {
-        if let Some(g) = self.ws.guess.as_mut() {
+        let backends = self.ws.sqp_backends.as_mut();
+        if let Some(g) = backends.and_then(|b| b.guess.as_mut()) {
             g.forget();
         }
     }
@@ -886,15 +921,18 @@ impl SqpProblem for StagewiseSqp<'_> {
         let bx = upper_symmetric_mul(&s.p_colptr, &s.p_rowval, &self.ws.p_values, x);
         let q: Vec<f64> = g.iter().zip(&bx).map(|(g, b)| g - b).collect();
         let ws = &mut *self.ws;
-        let guessed = ws
+        let backends = ws
+            .sqp_backends
+            .get_or_insert_with(|| s.sqp_backends(&ws.qp_settings));
+        let guessed = backends
             .guess
             .as_mut()
             .and_then(|g| g.solve(&ws.p_values, &q, &inst.b));
         let mut out = match guessed {
             Some(out) => out,
             None => {
-                let out = ws.qp.solve_sparse(&ws.p_values, &q, &inst.b);
-                if let Some(g) = ws.guess.as_mut() {
+                let out = backends.qp.solve_sparse(&ws.p_values, &q, &inst.b);
+                if let Some(g) = backends.guess.as_mut() {
                     g.remember(&out, &inst.b);
                 }
                 out
@@ -926,6 +964,9 @@ impl BarrierProblem for StagewiseSqp<'_> {
     }
     fn condensed_rows(&self) -> &[bool] {
         &self.s.pump_bound
+    }
+    fn shared_rows(&self) -> (Arc<Constraints>, Arc<RowMajor>) {
+        (self.s.constraints.clone(), self.s.row_major.clone())
     }
     fn kkt(&mut self, settings: &SqpSettings) -> &mut dyn NewtonSystem {
         let s = self.s;

@@ -53,6 +53,7 @@
 //!   those for `interior_point_extra_iterations`, and only then hands every start to the SQP
 //!   ([`crate::mpc`]).
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use super::info::SqpInfo;
@@ -124,6 +125,9 @@ pub trait BarrierProblem: SqpProblem {
     /// The rows whose barrier term the Hessian carries; they are left out of the KKT system
     /// and their step recovered from `dx`.
     fn condensed_rows(&self) -> &[bool];
+    /// The matrix of [`SqpProblem::rows`], column by column and row by row, shared: a run
+    /// reads them while it changes the problem's own state.
+    fn shared_rows(&self) -> (Arc<Constraints>, Arc<RowMajor>);
     /// The KKT system of the Hessian's pattern and the rows (of the form `settings` asks for),
     /// kept from solve to solve.
     fn kkt(&mut self, settings: &SqpSettings) -> &mut dyn NewtonSystem;
@@ -268,9 +272,10 @@ fn run<P: BarrierProblem>(
     settings: &SqpSettings,
     clock: Instant,
 ) -> (SqpResult, Option<Unfinished>) {
-    let (a, b, n_eq) = p.rows();
-    let (a, b): (Constraints, Vec<f64>) = (a.clone(), b.to_vec());
-    let rows = a.rows();
+    let (_, b, n_eq) = p.rows();
+    let b = b.to_vec();
+    let (shared_a, shared_rows) = p.shared_rows();
+    let (a, rows) = (&*shared_a, &*shared_rows);
     let m = b.len();
     let n_ineq = (m - n_eq).max(1) as f64;
     let Unfinished {
@@ -935,6 +940,9 @@ mod tests {
         }
         fn condensed_rows(&self) -> &[bool] {
             &self.condensed
+        }
+        fn shared_rows(&self) -> (Arc<Constraints>, Arc<RowMajor>) {
+            (Arc::new(self.a.clone()), Arc::new(self.a.rows()))
         }
         fn kkt(&mut self, _: &SqpSettings) -> &mut dyn NewtonSystem {
             &mut self.kkt

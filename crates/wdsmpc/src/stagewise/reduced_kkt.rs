@@ -41,6 +41,7 @@
 //! the residual left is smaller than the refined full system's (unit tests below).
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
 use super::{OuterTerms, Row, StagewiseStructure, LANES};
 use crate::linalg;
@@ -196,9 +197,9 @@ pub struct ReducedKkt {
     nt: usize,
     n_balance: usize,
     n_eq: usize,
-    /// The rows (how each entered the current factorisation is the caller's: the `terms`
-    /// passed to the factorisation, passed again to each solve).
-    rows: RowMajor,
+    /// The rows, the structure's own (how each entered the current factorisation is the
+    /// caller's: the `terms` passed to the factorisation, passed again to each solve).
+    rows: Arc<RowMajor>,
     /// `B̂`: one dense `nb × nb` block per actuator, then one 3 × 3 block (level, lower and
     /// upper band slack) per step and tank (step-major), all row-major.
     blocks: Vec<f64>,
@@ -292,7 +293,7 @@ impl ReducedKkt {
                 }
             }
         }
-        let rows = s.constraints.rows();
+        let rows = s.row_major.clone();
         let n_balance = s.rows.iter().filter(|r| **r == Row::Balance).count();
         // The elimination rests on the structure's layout: the balance rows, then the dynamics
         // rows step by step, and every inequality row and Hessian entry within one group.
@@ -621,7 +622,7 @@ impl ReducedKkt {
         let (n, nb, nu, np, nt) = (self.n, self.nb, self.nu, self.np, self.nt);
         let mut w = std::mem::take(&mut self.work);
         let n_eq = self.n_eq;
-        let RowMajor { start, col, val } = &self.rows;
+        let RowMajor { start, col, val } = &*self.rows;
         // Per inequality row: how it entered the factorisation, its right-hand side and the
         // range of its entries.
         let inequalities = || {
