@@ -386,7 +386,7 @@ fn run<P: BarrierProblem>(
             newton_step(
                 &mut *kkt_system,
                 &terms,
-                &rows,
+                rows,
                 &it,
                 &primal,
                 &dual,
