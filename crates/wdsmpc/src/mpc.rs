@@ -186,7 +186,7 @@ impl Mpc {
         } else {
             let structure = StagewiseStructure::new(network, sample_time_h, weights, slack, map);
             let workspaces = (0..controller.solver.starts.len())
-                .map(|_| structure.qp_solver(&controller.solver.qp))
+                .map(|_| structure.workspace(&controller.solver.qp))
                 .collect();
             Formulation::Stagewise {
                 structure: Box::new(structure),

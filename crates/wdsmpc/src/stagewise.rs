@@ -96,8 +96,8 @@ pub struct StagewiseStructure {
     /// `2 w_Δ DᵀD` (nb × nb), the smoothness part of every `M_a`.
     smoothness_block: Mat,
     /// The constraint rows: `n_equalities` equalities first, then `A x ≤ b`; and the same
-    /// rows stored row by row. Shared with every start's interior-point run and Newton system,
-    /// which read them and copied them before (at Np = 168 two copies per start).
+    /// rows stored row by row. Every start's interior-point run and reduced Newton system read
+    /// these (a copy of each per start took 20–55 MiB of the Barcelona-size peak at Np = 168).
     pub constraints: Arc<Constraints>,
     pub row_major: Arc<RowMajor>,
     pub n_equalities: usize,
@@ -451,7 +451,7 @@ impl StagewiseStructure {
 
     /// A fresh workspace for this structure, its SQP's QP backends to be made from `settings`
     /// at their first use.
-    pub fn qp_solver(&self, settings: &QpSettings) -> StagewiseWorkspace {
+    pub fn workspace(&self, settings: &QpSettings) -> StagewiseWorkspace {
         StagewiseWorkspace {
             qp_settings: settings.clone(),
             working_set_on: self.working_set_enabled(settings),
@@ -518,7 +518,8 @@ struct SqpBackends {
     guess: Option<WorkingSetQp>,
 }
 
-/// The stage-wise QP backend and the buffers reused at every SQP iteration.
+/// One start's workspace: the interior point's Newton system and the SQP's QP backends, each
+/// made at its first use, and the buffers reused at every iteration.
 pub struct StagewiseWorkspace {
     /// The settings the SQP's QP backends are made with, whether they include the working-set
     /// solver, and the backends once made.
@@ -1163,7 +1164,7 @@ mod tests {
             out.extend(bits(&ws.p_values));
             out
         };
-        let mut kept = s.qp_solver(&c.solver.qp);
+        let mut kept = s.workspace(&c.solver.qp);
         for (inst, x) in [
             (&a, &x0),
             (&a, &x1),
@@ -1172,7 +1173,7 @@ mod tests {
             (&a, &x0),
             (&a, &x0),
         ] {
-            let mut fresh = s.qp_solver(&c.solver.qp);
+            let mut fresh = s.workspace(&c.solver.qp);
             assert_eq!(evaluate(inst, x, &mut kept), evaluate(inst, x, &mut fresh));
         }
     }

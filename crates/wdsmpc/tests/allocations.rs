@@ -147,7 +147,7 @@ fn interior_point_iterations_allocate_nothing() {
         let inst = s.instance(data.clone());
         let v_hold: Vec<f64> = (0..s.horizon).flat_map(|_| data.v_prev.clone()).collect();
         let x0 = inst.point_of(s, &s.map.reduce(&v_hold, &data.v_prev));
-        let mut ws = s.qp_solver(&controller.solver.qp);
+        let mut ws = s.workspace(&controller.solver.qp);
         let mut run = |cap: usize| {
             let settings = SqpSettings {
                 interior_point_max_iterations: cap,

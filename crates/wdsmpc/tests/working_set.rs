@@ -43,7 +43,7 @@ fn compare_qp_sequence(
     let settings: SqpSettings = problem.controller.solver.clone();
     let mut reference_qp = settings.qp.clone();
     reference_qp.working_set = WorkingSetReuse::Off;
-    let (mut guessing, mut reference) = (s.qp_solver(&settings.qp), s.qp_solver(&reference_qp));
+    let (mut guessing, mut reference) = (s.workspace(&settings.qp), s.workspace(&reference_qp));
     let v_hold: Vec<f64> = (0..s.horizon).flat_map(|_| data.v_prev.clone()).collect();
     let mut x = inst.point_of(s, &s.map.reduce(&v_hold, &data.v_prev));
     // The QP at the start twice (the second time on the first one's working set), then at
