@@ -975,10 +975,11 @@ impl BarrierProblem for StagewiseSqp<'_> {
             match settings.kkt_system.resolve(s.n_blocks, s.horizon) {
                 KktForm::Reduced => BarrierKkt::Reduced(Box::new(ReducedKkt::new(s))),
                 _ => BarrierKkt::Full(Box::new(
-                    SparseKkt::new(
+                    SparseKkt::with_rows(
                         s.p_colptr.clone(),
                         s.p_rowval.clone(),
-                        &s.constraints,
+                        s.row_major.clone(),
+                        s.n_x,
                         BARRIER_REFINEMENT,
                     )
                     .over_stages(s.kkt_ordering.clone()),

@@ -17,6 +17,8 @@
 //! `D = 0`; the interior-point method ([`super::interior_point`]) couples every row, with
 //! `D = 0` on the equalities and `D = s/z` on the inequalities.
 
+use std::sync::Arc;
+
 use super::ldl::{PivotRegularisation, SupernodalLdl};
 use super::ordering::{Ordering, StagedOrdering};
 use super::qp::{Constraints, RowMajor};
@@ -65,8 +67,8 @@ pub struct SparseKkt {
     n: usize,
     p_colptr: Vec<usize>,
     p_rowval: Vec<usize>,
-    /// The rows of `A`.
-    a_rows: RowMajor,
+    /// The rows of `A` (shared with the problem where it keeps them row by row).
+    a_rows: Arc<RowMajor>,
     /// `P`'s values of the current factorisation (the refinement's target).
     p_values: Vec<f64>,
     /// How each row entered the current factorisation.
@@ -101,8 +103,19 @@ impl SparseKkt {
         a: &Constraints,
         refinement: Refinement,
     ) -> Self {
-        let (n, m) = (a.a.n, a.a.m);
-        let a_rows = a.rows();
+        Self::with_rows(p_colptr, p_rowval, Arc::new(a.rows()), a.a.n, refinement)
+    }
+
+    /// [`Self::new`] with the rows of `A` given row by row (over `n` variables), shared rather
+    /// than copied.
+    pub fn with_rows(
+        p_colptr: Vec<usize>,
+        p_rowval: Vec<usize>,
+        a_rows: Arc<RowMajor>,
+        n: usize,
+        refinement: Refinement,
+    ) -> Self {
+        let m = a_rows.n_rows();
         // The pattern: P's columns (with a diagonal entry each), then one column per row.
         let (mut colptr, mut rowval) = (vec![0], Vec::new());
         let mut p_slots = vec![0; p_rowval.len()];
