@@ -227,10 +227,17 @@ impl Mpc {
     /// What the working-set solves of the stage-wise QPs did, summed over the starts (`None`
     /// for the condensed form or where `qp.working_set` is off).
     pub fn working_set_stats(&self) -> Option<WorkingSetStats> {
-        let Formulation::Stagewise { workspaces, .. } = &self.form else {
+        let Formulation::Stagewise {
+            structure,
+            workspaces,
+        } = &self.form
+        else {
             return None;
         };
-        workspaces.iter().map(|ws| ws.working_set_stats()).sum()
+        workspaces
+            .iter()
+            .map(|ws| ws.working_set_stats(structure))
+            .sum()
     }
 
     /// Number of variables of the OCP as solved (blocked inputs and slacks when condensed; all

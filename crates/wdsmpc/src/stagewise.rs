@@ -454,7 +454,6 @@ impl StagewiseStructure {
     pub fn workspace(&self, settings: &QpSettings) -> StagewiseWorkspace {
         StagewiseWorkspace {
             qp_settings: settings.clone(),
-            working_set_on: self.working_set_enabled(settings),
             sqp_backends: None,
             barrier_kkt: None,
             p_values: vec![0.0; self.p_rowval.len()],
@@ -502,10 +501,12 @@ impl StagewiseStructure {
 impl StagewiseWorkspace {
     /// What the working-set solves did (`None` where `qp.working_set` is off; all zero before
     /// the SQP's first QP).
-    pub fn working_set_stats(&self) -> Option<WorkingSetStats> {
+    pub fn working_set_stats(&self, s: &StagewiseStructure) -> Option<WorkingSetStats> {
         match &self.sqp_backends {
             Some(backends) => backends.guess.as_ref().map(WorkingSetQp::stats),
-            None => self.working_set_on.then(WorkingSetStats::default),
+            None => s
+                .working_set_enabled(&self.qp_settings)
+                .then(WorkingSetStats::default),
         }
     }
 }
@@ -521,10 +522,8 @@ struct SqpBackends {
 /// One start's workspace: the interior point's Newton system and the SQP's QP backends, each
 /// made at its first use, and the buffers reused at every iteration.
 pub struct StagewiseWorkspace {
-    /// The settings the SQP's QP backends are made with, whether they include the working-set
-    /// solver, and the backends once made.
+    /// The settings the SQP's QP backends are made with, and the backends once made.
     qp_settings: QpSettings,
-    working_set_on: bool,
     sqp_backends: Option<SqpBackends>,
     /// The interior-point method's Newton system, made at its first use.
     barrier_kkt: Option<BarrierKkt>,

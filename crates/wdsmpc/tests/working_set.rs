@@ -52,7 +52,7 @@ fn compare_qp_sequence(
     let mut repeated_solved = false;
     for (i, &advance) in points.iter().enumerate() {
         let solved_before = guessing
-            .working_set_stats()
+            .working_set_stats(s)
             .expect("working sets on")
             .solved;
         let tag = format!("{strategy}, hour {hour}, QP {i}");
@@ -110,13 +110,13 @@ fn compare_qp_sequence(
             kkt.primal
         );
         if i == 1 {
-            repeated_solved = guessing.working_set_stats().expect("on").solved > solved_before;
+            repeated_solved = guessing.working_set_stats(s).expect("on").solved > solved_before;
         }
         if advance && i + 1 < points.len() {
             x = trial(&want.x);
         }
     }
-    assert!(reference.working_set_stats().is_none());
+    assert!(reference.working_set_stats(s).is_none());
     repeated_solved
 }
 
