@@ -382,10 +382,13 @@ impl SupernodalLdl {
         for q in 0..width {
             let (done, rest) = panel.split_at_mut(q * height);
             let column = &mut rest[q..height];
-            let coefficients = &mut self.work.coefficients;
-            coefficients.clear();
-            coefficients.extend((0..q).map(|k| done[k * height + q] * self.d[f + k]));
-            subtract_columns(column, done, height, q, coefficients);
+            // The first column has no columns before it (and most supernodes have one column).
+            if q > 0 {
+                let coefficients = &mut self.work.coefficients;
+                coefficients.clear();
+                coefficients.extend((0..q).map(|k| done[k * height + q] * self.d[f + k]));
+                subtract_columns(column, done, height, q, coefficients);
+            }
             let sign = self.signs[f + q];
             let mut pivot = column[0];
             if pivot * sign < self.regularisation.eps {
