@@ -10,7 +10,8 @@
 //!
 //! 1. a supernode's panel starts as its columns of the (permuted) matrix;
 //! 2. each earlier supernode that has rows among its columns subtracts its contribution
-//!    `L_K D_K L_Kᵀ`, formed column by column in a dense buffer and scattered once per entry;
+//!    `L_K D_K L_Kᵀ`, formed column by column in a dense buffer and scattered once per entry,
+//!    in an order that the analysis fixes once for the pattern;
 //! 3. the panel is factored densely: its diagonal block into `L D Lᵀ`, its rows below scaled.
 //!
 //! The ordering is QDLDL's (AMD with its default settings, on the same pattern), or for a
@@ -57,13 +58,16 @@ pub struct SupernodalLdl {
     panel_start: Vec<usize>,
     /// The panels, column-major over each supernode's rows; the part above the diagonal unused.
     panels: Vec<f64>,
-    /// The supernode of each column.
-    supernode_of: Vec<usize>,
     /// Each column's entries below the diagonal, for the solves (derivable from the supernodes,
     /// but the solves walking the supernodes instead were 25 % slower at Np = 24).
     below: Vec<Below>,
     /// The slot in `panels` of each entry of the input pattern.
     input_slot: Vec<usize>,
+    /// The updates each supernode receives, in the order they are subtracted: supernode `s`'s
+    /// are `updates[updates_start[s]..updates_start[s + 1]]`. The order depends on the pattern
+    /// only, so the analysis fixes it once ([`update_schedule`]).
+    updates_start: Vec<u32>,
+    updates: Vec<Update>,
     d: Vec<f64>,
     d_inv: Vec<f64>,
     regularised: usize,
@@ -75,16 +79,20 @@ pub struct SupernodalLdl {
     work: Workspace,
 }
 
+/// One supernode's update of a later one: supernode `source` subtracts `L_K D_K L_Kᵀ` over its
+/// rows at positions `start..end` (those among the target's columns) and the rows after them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Update {
+    source: u32,
+    start: u32,
+    end: u32,
+}
+
 /// The factorisation's and the solve's scratch space, kept from call to call.
 #[derive(Debug, Default)]
 struct Workspace {
     /// Row → its position in the rows of the supernode being factored.
     position: Vec<usize>,
-    /// Per supernode, the first supernode waiting to update it; per supernode, the next in
-    /// the list it waits in, and its first row not yet used for an update.
-    head: Vec<usize>,
-    link: Vec<usize>,
-    next_row: Vec<usize>,
     /// The update's rows as positions in the target's rows.
     relative: Vec<usize>,
     /// One column of an update.
@@ -93,15 +101,6 @@ struct Workspace {
     coefficients: Vec<f64>,
     /// The permuted right-hand side.
     x: Vec<f64>,
-}
-
-impl Workspace {
-    /// Supernode `k`, its rows from position `row` on not yet used, waits to update `target`.
-    fn wait(&mut self, k: usize, row: usize, target: usize) {
-        self.next_row[k] = row;
-        self.link[k] = self.head[target];
-        self.head[target] = k;
-    }
 }
 
 impl SupernodalLdl {
@@ -117,12 +116,7 @@ impl SupernodalLdl {
         check_pattern(colptr, rowval, signs.len())?;
         let perm = ordering::amd(colptr, rowval)?;
         let symbolic = Symbolic::of(colptr, rowval, perm);
-        Ok(Self::from_symbolic(
-            symbolic,
-            signs,
-            regularisation,
-            Ordering::Amd,
-        ))
+        Self::from_symbolic(symbolic, signs, regularisation, Ordering::Amd)
     }
 
     /// [`Self::new`] in a given ordering, `perm[new] = old` (as [`cheapest_ordering`] or
@@ -140,12 +134,7 @@ impl SupernodalLdl {
             return Err(FactorisationFailed);
         }
         let symbolic = Symbolic::of(colptr, rowval, perm);
-        Ok(Self::from_symbolic(
-            symbolic,
-            signs,
-            regularisation,
-            ordering,
-        ))
+        Self::from_symbolic(symbolic, signs, regularisation, ordering)
     }
 
     /// The factor's storage for an analysed pattern.
@@ -154,7 +143,7 @@ impl SupernodalLdl {
         signs: &[i8],
         regularisation: PivotRegularisation,
         ordering: Ordering,
-    ) -> Self {
+    ) -> Result<Self, FactorisationFailed> {
         let Symbolic {
             perm,
             entries,
@@ -199,14 +188,12 @@ impl SupernodalLdl {
                 });
             }
         }
+        let (updates_start, updates) = update_schedule(&first, &rows_start, &rows, &supernode_of)?;
         let work = Workspace {
             position: vec![0; n],
-            head: vec![NONE; n_supernodes],
-            link: vec![NONE; n_supernodes],
-            next_row: vec![0; n_supernodes],
             ..Workspace::default()
         };
-        SupernodalLdl {
+        Ok(SupernodalLdl {
             n,
             signs: perm.iter().map(|&old| f64::from(signs[old])).collect(),
             perm,
@@ -216,9 +203,10 @@ impl SupernodalLdl {
             rows,
             panel_start,
             panels,
-            supernode_of,
             below,
             input_slot,
+            updates_start,
+            updates,
             d: vec![0.0; n],
             d_inv: vec![0.0; n],
             regularised: 0,
@@ -227,7 +215,7 @@ impl SupernodalLdl {
             ordering,
             operations,
             work,
-        }
+        })
     }
 
     /// The ordering the analysis used.
@@ -293,34 +281,31 @@ impl SupernodalLdl {
         }
         self.regularised = 0;
         self.positive = 0;
-        self.work.head.iter_mut().for_each(|h| *h = NONE);
         for s in 0..self.n_supernodes() {
             self.gather_updates(s);
             self.factor_panel(s)?;
-            // Wait for the supernode of the first row below the panel.
-            let (w, h) = (self.width(s), self.height(s));
-            if h > w {
-                let target = self.supernode_of[self.rows[self.rows_start[s] + w]];
-                self.work.wait(s, w, target);
-            }
         }
         self.factored = true;
         Ok(())
     }
 
     /// Subtracts from supernode `s`'s panel the contributions `L_K D_K L_Kᵀ` of every earlier
-    /// supernode `K` with rows among its columns.
+    /// supernode `K` with rows among its columns, in the schedule's order.
     fn gather_updates(&mut self, s: usize) {
-        let (f, l) = (self.first[s], self.first[s + 1]);
+        let f = self.first[s];
         let own_rows = &self.rows[self.rows_start[s]..self.rows_start[s + 1]];
         let height = own_rows.len();
         for (i, &r) in own_rows.iter().enumerate() {
             self.work.position[r] = i;
         }
         let (before, own) = self.panels.split_at_mut(self.panel_start[s]);
-        let mut k = std::mem::replace(&mut self.work.head[s], NONE);
-        while k != NONE {
-            let next = self.work.link[k];
+        let schedule = self.updates_start[s] as usize..self.updates_start[s + 1] as usize;
+        for update in &self.updates[schedule] {
+            let (k, start, end) = (
+                update.source as usize,
+                update.start as usize,
+                update.end as usize,
+            );
             let k_rows = &self.rows[self.rows_start[k]..self.rows_start[k + 1]];
             let (k_first, k_width, k_height) = (
                 self.first[k],
@@ -328,8 +313,6 @@ impl SupernodalLdl {
                 k_rows.len(),
             );
             let k_panel = &before[self.panel_start[k]..self.panel_start[k] + k_width * k_height];
-            let start = self.work.next_row[k];
-            let end = start + k_rows[start..].iter().take_while(|&&r| r < l).count();
             if k_width == 1 {
                 // One column (most supernodes of the Newton systems): each entry scattered
                 // straight into place, without the dense buffer's extra pass.
@@ -365,10 +348,6 @@ impl SupernodalLdl {
                     }
                 }
             }
-            if end < k_height {
-                self.work.wait(k, end, self.supernode_of[k_rows[end]]);
-            }
-            k = next;
         }
     }
 
@@ -519,6 +498,76 @@ fn subtract_columns_plain(
             .zip(column(k))
             .for_each(|(t, p)| *t -= p * c);
         k += 1;
+    }
+}
+
+/// The order in which the left-looking factorisation subtracts the supernodes' updates: per
+/// target supernode (`updates_start`, `n_supernodes + 1` entries), the updates it receives.
+///
+/// A factored supernode with rows below its columns waits in the list of the supernode of its
+/// first such row; when that supernode is factored, each supernode in its list (the latest to
+/// arrive first) subtracts its contribution over the rows among the target's columns, then
+/// waits for the supernode of its next row. Only the pattern decides this, so it is walked
+/// here once and each factorisation follows the list; the order of the subtractions, and so
+/// the rounding, is that of the walk.
+///
+/// `Err` where the counts do not fit the schedule's 32-bit entries.
+fn update_schedule(
+    first: &[usize],
+    rows_start: &[usize],
+    rows: &[usize],
+    supernode_of: &[usize],
+) -> Result<(Vec<u32>, Vec<Update>), FactorisationFailed> {
+    let n_supernodes = first.len() - 1;
+    let index = |v: usize| u32::try_from(v).map_err(|_| FactorisationFailed);
+    let mut lists = WaitLists {
+        head: vec![NONE; n_supernodes],
+        link: vec![NONE; n_supernodes],
+        next_row: vec![0; n_supernodes],
+    };
+    let (mut updates_start, mut updates) = (vec![0], Vec::new());
+    for s in 0..n_supernodes {
+        let l = first[s + 1];
+        let mut k = std::mem::replace(&mut lists.head[s], NONE);
+        while k != NONE {
+            let next = lists.link[k];
+            let k_rows = &rows[rows_start[k]..rows_start[k + 1]];
+            let start = lists.next_row[k];
+            let end = start + k_rows[start..].iter().take_while(|&&r| r < l).count();
+            updates.push(Update {
+                source: index(k)?,
+                start: index(start)?,
+                end: index(end)?,
+            });
+            if end < k_rows.len() {
+                lists.wait(k, end, supernode_of[k_rows[end]]);
+            }
+            k = next;
+        }
+        updates_start.push(index(updates.len())?);
+        // Wait for the supernode of the first row below the panel.
+        let (width, own_rows) = (l - first[s], &rows[rows_start[s]..rows_start[s + 1]]);
+        if own_rows.len() > width {
+            lists.wait(s, width, supernode_of[own_rows[width]]);
+        }
+    }
+    Ok((updates_start, updates))
+}
+
+/// The lists of [`update_schedule`]'s walk. Per supernode: the first supernode waiting to
+/// update it; the next one in the list it waits in; and its first row not yet used.
+struct WaitLists {
+    head: Vec<usize>,
+    link: Vec<usize>,
+    next_row: Vec<usize>,
+}
+
+impl WaitLists {
+    /// Supernode `k`, its rows from position `row` on not yet used, waits to update `target`.
+    fn wait(&mut self, k: usize, row: usize, target: usize) {
+        self.next_row[k] = row;
+        self.link[k] = self.head[target];
+        self.head[target] = k;
     }
 }
 
