@@ -400,19 +400,21 @@ impl SupernodalLdl {
             // L y = b.
             for (j, c) in below.iter().enumerate() {
                 let v = *x.get_unchecked(j);
-                for i in 0..c.len {
-                    let r = *rows.get_unchecked(c.rows + i);
+                let column_rows = rows.get_unchecked(c.rows..c.rows + c.len);
+                let values = panels.get_unchecked(c.values..c.values + c.len);
+                for (&r, &l) in column_rows.iter().zip(values) {
                     debug_assert!(r < x.len());
-                    *x.get_unchecked_mut(r) -= panels.get_unchecked(c.values + i) * v;
+                    *x.get_unchecked_mut(r) -= l * v;
                 }
             }
             // D z = y and Lᵀ x = z, in one pass.
             for (j, c) in below.iter().enumerate().rev() {
                 let mut sum = 0.0;
-                for i in 0..c.len {
-                    let r = *rows.get_unchecked(c.rows + i);
+                let column_rows = rows.get_unchecked(c.rows..c.rows + c.len);
+                let values = panels.get_unchecked(c.values..c.values + c.len);
+                for (&r, &l) in column_rows.iter().zip(values) {
                     debug_assert!(r < x.len());
-                    sum += panels.get_unchecked(c.values + i) * x.get_unchecked(r);
+                    sum += l * x.get_unchecked(r);
                 }
                 let xj = x.get_unchecked_mut(j);
                 *xj = *xj * d_inv.get_unchecked(j) - sum;
