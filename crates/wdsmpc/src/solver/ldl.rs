@@ -68,8 +68,6 @@ pub struct SupernodalLdl {
     /// only, so the analysis fixes it once ([`update_schedule`]).
     updates_start: Vec<u32>,
     updates: Vec<Update>,
-    /// Each update's rows as positions in its target's rows, update after update.
-    update_positions: Vec<u32>,
     d: Vec<f64>,
     d_inv: Vec<f64>,
     regularised: usize,
@@ -83,19 +81,20 @@ pub struct SupernodalLdl {
 
 /// One supernode's update of a later one: supernode `source` subtracts `L_K D_K L_Kᵀ` over its
 /// rows at positions `start..end` (those among the target's columns) and the rows after them.
-/// Those rows' positions in the target's rows are `update_positions[positions..]`, one per
-/// row from `start` on (the first `end − start` are the target's columns they fall in).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Update {
     source: u32,
     start: u32,
     end: u32,
-    positions: u32,
 }
 
 /// The factorisation's and the solve's scratch space, kept from call to call.
 #[derive(Debug, Default)]
 struct Workspace {
+    /// Row → its position in the rows of the supernode being factored.
+    position: Vec<usize>,
+    /// The update's rows as positions in the target's rows.
+    relative: Vec<usize>,
     /// One column of an update.
     column: Vec<f64>,
     /// The multipliers `d_q L[a, q]` of one update column.
@@ -189,11 +188,11 @@ impl SupernodalLdl {
                 });
             }
         }
-        let UpdateSchedule {
-            updates_start,
-            updates,
-            positions: update_positions,
-        } = update_schedule(&first, &rows_start, &rows, &supernode_of)?;
+        let (updates_start, updates) = update_schedule(&first, &rows_start, &rows, &supernode_of)?;
+        let work = Workspace {
+            position: vec![0; n],
+            ..Workspace::default()
+        };
         Ok(SupernodalLdl {
             n,
             signs: perm.iter().map(|&old| f64::from(signs[old])).collect(),
@@ -208,7 +207,6 @@ impl SupernodalLdl {
             input_slot,
             updates_start,
             updates,
-            update_positions,
             d: vec![0.0; n],
             d_inv: vec![0.0; n],
             regularised: 0,
@@ -216,7 +214,7 @@ impl SupernodalLdl {
             factored: false,
             ordering,
             operations,
-            work: Workspace::default(),
+            work,
         })
     }
 
@@ -294,7 +292,12 @@ impl SupernodalLdl {
     /// Subtracts from supernode `s`'s panel the contributions `L_K D_K L_Kᵀ` of every earlier
     /// supernode `K` with rows among its columns, in the schedule's order.
     fn gather_updates(&mut self, s: usize) {
-        let height = self.height(s);
+        let f = self.first[s];
+        let own_rows = &self.rows[self.rows_start[s]..self.rows_start[s + 1]];
+        let height = own_rows.len();
+        for (i, &r) in own_rows.iter().enumerate() {
+            self.work.position[r] = i;
+        }
         let (before, own) = self.panels.split_at_mut(self.panel_start[s]);
         let schedule = self.updates_start[s] as usize..self.updates_start[s + 1] as usize;
         for update in &self.updates[schedule] {
@@ -303,16 +306,13 @@ impl SupernodalLdl {
                 update.start as usize,
                 update.end as usize,
             );
+            let k_rows = &self.rows[self.rows_start[k]..self.rows_start[k + 1]];
             let (k_first, k_width, k_height) = (
                 self.first[k],
                 self.first[k + 1] - self.first[k],
-                self.rows_start[k + 1] - self.rows_start[k],
+                k_rows.len(),
             );
             let k_panel = &before[self.panel_start[k]..self.panel_start[k] + k_width * k_height];
-            let positions = &self.update_positions[update.positions as usize..];
-            let positions = &positions[..k_height - start];
-            // Where row `a` of the source (among the target's columns) lands: that column.
-            let column_of = |a: usize| positions[a - start] as usize;
             if k_width == 1 {
                 // One column (most supernodes of the Newton systems): each entry scattered
                 // straight into place, without the dense buffer's extra pass.
@@ -320,12 +320,16 @@ impl SupernodalLdl {
                 let d_k = self.d[k_first];
                 for a in start..end {
                     let coefficient = l_k[a] * d_k;
-                    let target = &mut own[column_of(a) * height..(column_of(a) + 1) * height];
-                    for (&p, l) in positions[a - start..].iter().zip(&l_k[a..]) {
-                        target[p as usize] -= l * coefficient;
+                    let target = &mut own[(k_rows[a] - f) * height..(k_rows[a] - f + 1) * height];
+                    for (&r, l) in k_rows[a..].iter().zip(&l_k[a..]) {
+                        target[self.work.position[r]] -= l * coefficient;
                     }
                 }
             } else {
+                self.work.relative.clear();
+                self.work
+                    .relative
+                    .extend(k_rows[start..].iter().map(|&r| self.work.position[r]));
                 for a in start..end {
                     // Column `a` of the update: Σ_q L_K[b, q] d_q L_K[a, q] over rows b ≥ a,
                     // subtracted from a zeroed column and added back in place.
@@ -338,9 +342,9 @@ impl SupernodalLdl {
                     column.clear();
                     column.resize(k_height - a, 0.0);
                     subtract_columns(column, k_panel, k_height, a, coefficients);
-                    let target = &mut own[column_of(a) * height..(column_of(a) + 1) * height];
-                    for (&p, c) in positions[a - start..].iter().zip(column.iter()) {
-                        target[p as usize] += c;
+                    let target = &mut own[(k_rows[a] - f) * height..(k_rows[a] - f + 1) * height];
+                    for (&p, c) in self.work.relative[a - start..].iter().zip(column.iter()) {
+                        target[p] += c;
                     }
                 }
             }
@@ -500,8 +504,7 @@ fn subtract_columns_plain(
 }
 
 /// The order in which the left-looking factorisation subtracts the supernodes' updates: per
-/// target supernode (`updates_start`, `n_supernodes + 1` entries), the updates it receives,
-/// and the positions of each update's rows in its target's rows.
+/// target supernode (`updates_start`, `n_supernodes + 1` entries), the updates it receives.
 ///
 /// A factored supernode with rows below its columns waits in the list of the supernode of its
 /// first such row; when that supernode is factored, each supernode in its list (the latest to
@@ -516,11 +519,8 @@ fn update_schedule(
     rows_start: &[usize],
     rows: &[usize],
     supernode_of: &[usize],
-) -> Result<UpdateSchedule, FactorisationFailed> {
+) -> Result<(Vec<u32>, Vec<Update>), FactorisationFailed> {
     let n_supernodes = first.len() - 1;
-    // Row → its position in the rows of the supernode being walked.
-    let mut position = vec![0; supernode_of.len()];
-    let mut positions = Vec::new();
     let index = |v: usize| u32::try_from(v).map_err(|_| FactorisationFailed);
     let mut lists = WaitLists {
         head: vec![NONE; n_supernodes],
@@ -530,9 +530,6 @@ fn update_schedule(
     let (mut updates_start, mut updates) = (vec![0], Vec::new());
     for s in 0..n_supernodes {
         let l = first[s + 1];
-        for (i, &r) in rows[rows_start[s]..rows_start[s + 1]].iter().enumerate() {
-            position[r] = i;
-        }
         let mut k = std::mem::replace(&mut lists.head[s], NONE);
         while k != NONE {
             let next = lists.link[k];
@@ -543,11 +540,7 @@ fn update_schedule(
                 source: index(k)?,
                 start: index(start)?,
                 end: index(end)?,
-                positions: index(positions.len())?,
             });
-            for &r in &k_rows[start..] {
-                positions.push(index(position[r])?);
-            }
             if end < k_rows.len() {
                 lists.wait(k, end, supernode_of[k_rows[end]]);
             }
@@ -560,18 +553,7 @@ fn update_schedule(
             lists.wait(s, width, supernode_of[own_rows[width]]);
         }
     }
-    Ok(UpdateSchedule {
-        updates_start,
-        updates,
-        positions,
-    })
-}
-
-/// What [`update_schedule`] finds (the fields of the same names in [`SupernodalLdl`]).
-struct UpdateSchedule {
-    updates_start: Vec<u32>,
-    updates: Vec<Update>,
-    positions: Vec<u32>,
+    Ok((updates_start, updates))
 }
 
 /// The lists of [`update_schedule`]'s walk. Per supernode: the first supernode waiting to
