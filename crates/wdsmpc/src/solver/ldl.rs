@@ -1226,6 +1226,57 @@ mod tests {
         }
     }
 
+    /// The analysis's update schedule, against what the factorisation needs: every supernode's
+    /// rows below its columns pass to their supernodes in runs, each run once, in ascending
+    /// order, and each run is listed with the supernode its rows are columns of.
+    #[test]
+    fn the_update_schedule_passes_every_row_below_a_panel_once() {
+        let systems = [
+            quasidefinite(40, 25, 0.08, 3),
+            quasidefinite(80, 10, 0.5, 4),
+            stagewise(24, 3, 4, 5),
+            stagewise(6, 5, 2, 6),
+        ];
+        let mut wider = 0;
+        for (i, q) in systems.iter().enumerate() {
+            let ldl = SupernodalLdl::new(&q.colptr, &q.rowval, &q.signs, PLAIN).unwrap();
+            let n_supernodes = ldl.n_supernodes();
+            // Each source's runs, in the schedule's order: (target, start, end).
+            let mut runs = vec![Vec::new(); n_supernodes];
+            for target in 0..n_supernodes {
+                let range =
+                    ldl.updates_start[target] as usize..ldl.updates_start[target + 1] as usize;
+                for u in &ldl.updates[range] {
+                    runs[u.source as usize].push((target, u.start as usize, u.end as usize));
+                }
+            }
+            for (k, runs) in runs.iter().enumerate() {
+                let k_rows = &ldl.rows[ldl.rows_start[k]..ldl.rows_start[k + 1]];
+                let mut next = ldl.width(k);
+                for &(target, start, end) in runs {
+                    assert!(target > k, "system {i}: {k} updates an earlier {target}");
+                    assert_eq!(start, next, "system {i}: supernode {k}'s runs leave a gap");
+                    assert!(end > start, "system {i}: an empty run");
+                    let (f, l) = (ldl.first[target], ldl.first[target + 1]);
+                    assert!(k_rows[start..end].iter().all(|r| (f..l).contains(r)));
+                    assert!(
+                        k_rows.get(end).is_none_or(|&r| r >= l),
+                        "system {i}: a run stops short"
+                    );
+                    next = end;
+                    wider += usize::from(ldl.width(k) > 1);
+                }
+                assert_eq!(
+                    next,
+                    k_rows.len(),
+                    "system {i}: supernode {k}'s rows not all passed"
+                );
+            }
+        }
+        // Updates from supernodes of several columns are among them, not only one-column ones.
+        assert!(wider > 0, "no update from a wider supernode");
+    }
+
     #[test]
     fn finds_supernodes_in_a_dense_matrix() {
         let q = quasidefinite(12, 0, 1.0, 7);
