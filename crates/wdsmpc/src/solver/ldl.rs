@@ -79,9 +79,10 @@ pub struct SupernodalLdl {
     work: Workspace,
 }
 
-/// One supernode's update of a later one: supernode `source` subtracts `L_K D_K L_Kᵀ` over its
-/// rows at positions `start..end` (those among the target's columns) and the rows after them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// One supernode's update of a later one: supernode `source` (`K`) subtracts `L_K D_K L_Kᵀ` over
+/// its rows at positions `start..end` (those among the target's columns) and the rows after
+/// them.
+#[derive(Clone, Copy, Debug)]
 struct Update {
     source: u32,
     start: u32,
@@ -137,7 +138,8 @@ impl SupernodalLdl {
         Self::from_symbolic(symbolic, signs, regularisation, ordering)
     }
 
-    /// The factor's storage for an analysed pattern.
+    /// The factor's storage and the update schedule of an analysed pattern; `Err` where the
+    /// schedule cannot be stored ([`update_schedule`]).
     fn from_symbolic(
         symbolic: Symbolic,
         signs: &[i8],
@@ -292,6 +294,11 @@ impl SupernodalLdl {
     /// Subtracts from supernode `s`'s panel the contributions `L_K D_K L_Kᵀ` of every earlier
     /// supernode `K` with rows among its columns, in the schedule's order.
     fn gather_updates(&mut self, s: usize) {
+        let schedule = self.updates_start[s] as usize..self.updates_start[s + 1] as usize;
+        if schedule.is_empty() {
+            // A leaf of the elimination tree (most of the inequality rows' columns).
+            return;
+        }
         let f = self.first[s];
         let own_rows = &self.rows[self.rows_start[s]..self.rows_start[s + 1]];
         let height = own_rows.len();
@@ -299,7 +306,6 @@ impl SupernodalLdl {
             self.work.position[r] = i;
         }
         let (before, own) = self.panels.split_at_mut(self.panel_start[s]);
-        let schedule = self.updates_start[s] as usize..self.updates_start[s + 1] as usize;
         for update in &self.updates[schedule] {
             let (k, start, end) = (
                 update.source as usize,
@@ -406,9 +412,9 @@ impl SupernodalLdl {
                 let v = *x.get_unchecked(j);
                 let column_rows = rows.get_unchecked(c.rows..c.rows + c.len);
                 let values = panels.get_unchecked(c.values..c.values + c.len);
-                for (&r, &l) in column_rows.iter().zip(values) {
+                for (&r, &value) in column_rows.iter().zip(values) {
                     debug_assert!(r < x.len());
-                    *x.get_unchecked_mut(r) -= l * v;
+                    *x.get_unchecked_mut(r) -= value * v;
                 }
             }
             // D z = y and Lᵀ x = z, in one pass.
@@ -416,9 +422,9 @@ impl SupernodalLdl {
                 let mut sum = 0.0;
                 let column_rows = rows.get_unchecked(c.rows..c.rows + c.len);
                 let values = panels.get_unchecked(c.values..c.values + c.len);
-                for (&r, &l) in column_rows.iter().zip(values) {
+                for (&r, &value) in column_rows.iter().zip(values) {
                     debug_assert!(r < x.len());
-                    sum += l * x.get_unchecked(r);
+                    sum += value * x.get_unchecked(r);
                 }
                 let xj = x.get_unchecked_mut(j);
                 *xj = *xj * d_inv.get_unchecked(j) - sum;
@@ -510,8 +516,8 @@ fn subtract_columns_plain(
 /// first such row; when that supernode is factored, each supernode in its list (the latest to
 /// arrive first) subtracts its contribution over the rows among the target's columns, then
 /// waits for the supernode of its next row. Only the pattern decides this, so it is walked
-/// here once and each factorisation follows the list; the order of the subtractions, and so
-/// the rounding, is that of the walk.
+/// here once and each factorisation follows the schedule; the order of the subtractions, and
+/// so the rounding, is that of the walk.
 ///
 /// `Err` where the counts do not fit the schedule's 32-bit entries.
 fn update_schedule(
@@ -1260,7 +1266,7 @@ mod tests {
                     let (f, l) = (ldl.first[target], ldl.first[target + 1]);
                     assert!(k_rows[start..end].iter().all(|r| (f..l).contains(r)));
                     assert!(
-                        k_rows.get(end).is_none_or(|&r| r >= l),
+                        !matches!(k_rows.get(end), Some(&r) if r < l),
                         "system {i}: a run stops short"
                     );
                     next = end;
@@ -1275,6 +1281,59 @@ mod tests {
         }
         // Updates from supernodes of several columns are among them, not only one-column ones.
         assert!(wider > 0, "no update from a wider supernode");
+    }
+
+    /// The order of the schedule is the rounding's, so it is checked against the order found
+    /// the plain way: each supernode keeps a stack of the supernodes waiting to update it (the
+    /// latest on top), emptied when it is factored; a supernode waits for the supernode of its
+    /// first row below its panel once it is factored, and for that of its next row after each
+    /// update it makes.
+    #[test]
+    fn the_update_schedule_is_the_order_of_the_waiting_stacks() {
+        let systems = [
+            quasidefinite(40, 25, 0.08, 7),
+            quasidefinite(30, 30, 0.2, 8),
+            stagewise(24, 3, 4, 9),
+            stagewise(8, 6, 3, 10),
+        ];
+        for (i, q) in systems.iter().enumerate() {
+            let ldl = SupernodalLdl::new(&q.colptr, &q.rowval, &q.signs, PLAIN).unwrap();
+            let n_supernodes = ldl.n_supernodes();
+            let mut supernode_of = vec![0; ldl.n];
+            for s in 0..n_supernodes {
+                supernode_of[ldl.first[s]..ldl.first[s + 1]].fill(s);
+            }
+            let rows_of = |s: usize| &ldl.rows[ldl.rows_start[s]..ldl.rows_start[s + 1]];
+            // Per supernode, the stack of (source, its next row) waiting to update it.
+            let mut waiting: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n_supernodes];
+            let mut expected = Vec::new();
+            for s in 0..n_supernodes {
+                let last = ldl.first[s + 1];
+                while let Some((k, start)) = waiting[s].pop() {
+                    let k_rows = rows_of(k);
+                    let end = (start..k_rows.len())
+                        .find(|&a| k_rows[a] >= last)
+                        .unwrap_or(k_rows.len());
+                    expected.push((s, k, start, end));
+                    if end < k_rows.len() {
+                        waiting[supernode_of[k_rows[end]]].push((k, end));
+                    }
+                }
+                if let Some(&below) = rows_of(s).get(ldl.width(s)) {
+                    waiting[supernode_of[below]].push((s, ldl.width(s)));
+                }
+            }
+            let scheduled: Vec<_> = (0..n_supernodes)
+                .flat_map(|s| {
+                    let range = ldl.updates_start[s] as usize..ldl.updates_start[s + 1] as usize;
+                    ldl.updates[range]
+                        .iter()
+                        .map(move |u| (s, u.source as usize, u.start as usize, u.end as usize))
+                })
+                .collect();
+            assert!(!expected.is_empty());
+            assert_eq!(scheduled, expected, "system {i}");
+        }
     }
 
     #[test]
