@@ -1232,19 +1232,25 @@ mod tests {
         }
     }
 
+    /// Patterns for the update schedule's tests: random sparse and dense ones, and stage-wise
+    /// ones, with supernodes of one column and of several.
+    fn schedule_test_systems() -> [QuasiDefinite; 5] {
+        [
+            quasidefinite(40, 25, 0.08, 3),
+            quasidefinite(80, 10, 0.5, 4),
+            quasidefinite(30, 30, 0.2, 8),
+            stagewise(24, 3, 4, 5),
+            stagewise(8, 6, 3, 10),
+        ]
+    }
+
     /// The analysis's update schedule, against what the factorisation needs: every supernode's
     /// rows below its columns pass to their supernodes in runs, each run once, in ascending
     /// order, and each run is listed with the supernode its rows are columns of.
     #[test]
     fn the_update_schedule_passes_every_row_below_a_panel_once() {
-        let systems = [
-            quasidefinite(40, 25, 0.08, 3),
-            quasidefinite(80, 10, 0.5, 4),
-            stagewise(24, 3, 4, 5),
-            stagewise(6, 5, 2, 6),
-        ];
         let mut wider = 0;
-        for (i, q) in systems.iter().enumerate() {
+        for (i, q) in schedule_test_systems().iter().enumerate() {
             let ldl = SupernodalLdl::new(&q.colptr, &q.rowval, &q.signs, PLAIN).unwrap();
             let n_supernodes = ldl.n_supernodes();
             // Each source's runs, in the schedule's order: (target, start, end).
@@ -1290,13 +1296,7 @@ mod tests {
     /// update it makes.
     #[test]
     fn the_update_schedule_is_the_order_of_the_waiting_stacks() {
-        let systems = [
-            quasidefinite(40, 25, 0.08, 7),
-            quasidefinite(30, 30, 0.2, 8),
-            stagewise(24, 3, 4, 9),
-            stagewise(8, 6, 3, 10),
-        ];
-        for (i, q) in systems.iter().enumerate() {
+        for (i, q) in schedule_test_systems().iter().enumerate() {
             let ldl = SupernodalLdl::new(&q.colptr, &q.rowval, &q.signs, PLAIN).unwrap();
             let n_supernodes = ldl.n_supernodes();
             let mut supernode_of = vec![0; ldl.n];
