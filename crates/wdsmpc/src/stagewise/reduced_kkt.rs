@@ -968,8 +968,7 @@ mod tests {
         sol: &[f64],
     ) -> f64 {
         let pattern = (&s.p_colptr[..], &s.p_rowval[..], p_values);
-        let rows = s.constraints.rows();
-        crate::linalg::norm_inf(&kkt_residual(pattern, &rows, terms, rhs, sol))
+        crate::linalg::norm_inf(&kkt_residual(pattern, &s.row_major, terms, rhs, sol))
     }
 
     /// The full system's solves refined to the last digits: the reference solution.
@@ -1111,7 +1110,7 @@ mod tests {
         let products = reduced
             .inequality_row_products()
             .expect("the reduced system has them");
-        let rows = s.constraints.rows();
+        let rows = &s.row_major;
         assert_eq!(products.len(), m - s.n_equalities);
         assert!(s.pump_bound.iter().any(|&p| p), "some rows are left out");
         for r in s.n_equalities..m {
