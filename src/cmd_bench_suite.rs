@@ -56,8 +56,8 @@ pub struct SuiteArgs {
     /// for 1.5 × budget + 5 s is stopped and marked `killed (budget)`.
     #[arg(long, default_value_t = 60.0)]
     budget_s: f64,
-    /// Resident memory [MiB] above which a case is stopped and marked.
-    #[arg(long, default_value_t = 4096)]
+    /// Resident memory [MiB] above which a case is stopped and marked (at least 1).
+    #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u64).range(1..))]
     mem_cap_mib: u64,
     /// Seed of the generated networks.
     #[arg(long, default_value_t = 1)]
@@ -258,7 +258,13 @@ fn case_problem(
             spec
         }
     };
-    Problem::try_from(spec).context("the case's configuration is invalid")
+    Problem::try_from(spec).with_context(|| match (tanks, config) {
+        (None, Some(p)) => format!(
+            "in configuration file {} (as the case sets it)",
+            p.display()
+        ),
+        _ => "the case's configuration is invalid".to_string(),
+    })
 }
 
 /// What the child reports, one JSON object a line.
@@ -977,6 +983,12 @@ pub fn run(config: Option<&Path>, args: &SuiteArgs) -> Result<()> {
         bail!("--budget-s {}: a number of seconds > 0", args.budget_s);
     }
     let cases = select_cases(&args.cases)?;
+    // The reference cases run the configuration: a file that cannot be read or is invalid is
+    // the user's error, reported here with the file named, not as a failed row per case.
+    for c in cases.iter().filter(|c| c.tanks.is_none()) {
+        case_problem(config, None, c.horizon, c.strategy, args.steps, args.seed)
+            .with_context(|| format!("case {}", c.id()))?;
+    }
     if args.list {
         for c in &cases {
             crate::write_stdout(&format!("{}\n", c.id()));

@@ -174,6 +174,45 @@ fn bench_suite_rejects_an_unknown_case() {
     assert!(!err.contains("panicked"), "{err}");
 }
 
+#[test]
+fn bench_suite_rejects_an_invalid_configuration_before_running_a_case() {
+    let dir = tempfile::tempdir().unwrap();
+    let reference = wdsmpc(dir.path(), &["default-config"]);
+    let bad = text(&reference.stdout).replace("sample_time_h = 1.0", "sample_time_h = -1.0");
+    assert!(bad.contains("sample_time_h = -1.0"));
+    std::fs::write(dir.path().join("bad.toml"), bad).unwrap();
+    let out = wdsmpc(
+        dir.path(),
+        &[
+            "--config",
+            "bad.toml",
+            "bench-suite",
+            "--cases",
+            "reference/np24/idib",
+            "--out",
+            "s.json",
+        ],
+    );
+    assert!(!out.status.success());
+    let err = text(&out.stderr);
+    for part in ["bad.toml", "reference/np24/idib", "sample_time_h", "-1"] {
+        assert!(err.contains(part), "{part} not in: {err}");
+    }
+    assert!(!err.contains("panicked"), "{err}");
+    // No case ran, and no result file claims otherwise.
+    assert!(!err.contains("[1/1]"), "{err}");
+    assert!(!dir.path().join("s.json").exists());
+}
+
+#[test]
+fn bench_suite_rejects_a_memory_cap_of_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = wdsmpc(dir.path(), &["bench-suite", "--mem-cap-mib", "0", "--list"]);
+    assert!(!out.status.success());
+    let err = text(&out.stderr);
+    assert!(err.contains("--mem-cap-mib") && err.contains('0'), "{err}");
+}
+
 /// Drops the columns and fields that are timings, which differ from run to run.
 fn without_timings_csv(csv: &str) -> Vec<Vec<String>> {
     let mut lines = csv.lines();
