@@ -1,17 +1,79 @@
-//! MPC steps warm-started inside the closed loop: every strategy on the reference network, and
-//! `ib`/`idib` on a generated 8-tank network (`GenerateSettings::scaled(8, 1)`).
+//! MPC steps of the closed loop, in two kinds of benchmark:
 //!
-//! One iteration builds the controller and runs the closed loop from the scenario's start for a
-//! few steps (the first one cold, the others warm-started from the previous plan, as in
-//! `wdsmpc run`); the throughput line gives steps per second. Run with `cargo bench -p wdsmpc`;
-//! `wdsmpc bench-suite` gives per-step medians and maxima, peak memory and the larger cases.
+//! - `warm_steps_1_to_N/...`: the warm-started steps `1..=N` of the closed loop, each from the
+//!   plan before it, as in `wdsmpc run`. Only the controller's steps are timed, not its
+//!   construction, the cold step 0 or the plant between steps; the time is that of the `N`
+//!   steps, and the throughput line gives steps per second (its inverse is the mean warm step).
+//!   Every strategy on the reference network over its first day, `none` and `idib` on the
+//!   Barcelona-size preset (`GenerateSettings::barcelona(1)`) over three hours.
+//! - `closed_loop_N_steps/...`: whole short closed loops from the scenario's start, controller
+//!   construction and the cold first step included; every strategy on the reference network,
+//!   `ib` and `idib` on a generated 8-tank network (`GenerateSettings::scaled(8, 1)`).
+//!
+//! Run with `cargo bench -p wdsmpc` (`cargo bench -p wdsmpc -- warm_steps` runs a part);
+//! `wdsmpc bench-suite` gives per-step medians and maxima, peak memory and the scaling cases.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use criterion::{criterion_group, criterion_main, Criterion, SamplingMode, Throughput};
 use wdsmpc::generate::{generate, GenerateSettings};
+use wdsmpc::model::TankDynamics;
 use wdsmpc::mpc::Mpc;
 use wdsmpc::{sim, Problem, Strategy};
+
+/// The warm steps `1..=warm` of the closed loop, each warm-started from the plan before it, as
+/// in `wdsmpc run`: only the controller's steps are timed, not its construction, the cold
+/// step 0 or the plant between steps.
+fn bench_warm_steps(
+    c: &mut Criterion,
+    name: &str,
+    problem: &Problem,
+    warm: usize,
+    strategies: &[Strategy],
+) {
+    let mut problem = problem.clone();
+    problem.scenario.simulation_steps = warm + 1;
+    let mut group = c.benchmark_group(name);
+    group.sample_size(10);
+    group.sampling_mode(SamplingMode::Flat);
+    group.warm_up_time(Duration::from_secs(1));
+    group.measurement_time(Duration::from_secs(5));
+    group.throughput(Throughput::Elements(warm as u64));
+    for &s in strategies {
+        group.bench_function(s.name(), |b| {
+            b.iter_custom(|iterations| {
+                (0..iterations)
+                    .map(|_| timed_warm_steps(&problem, s, warm))
+                    .sum()
+            })
+        });
+    }
+    group.finish();
+}
+
+/// One closed loop of `warm + 1` steps: the time of its steps after the first.
+fn timed_warm_steps(problem: &Problem, strategy: Strategy, warm: usize) -> Duration {
+    let (network, sc) = (&problem.network, &problem.scenario);
+    let mut mpc = Mpc::new(network, sc.sample_time_h, &problem.controller, strategy)
+        .expect("a valid problem");
+    let plant = TankDynamics::new(network, sc.sample_time_h);
+    let (mut levels, mut u_prev) = (sc.initial_levels_m.clone(), sc.input_prev_m3h.clone());
+    let mut timed = Duration::ZERO;
+    for k in 0..=warm {
+        let data = mpc
+            .data_at(sc, k, &levels, &u_prev)
+            .expect("the scenario covers the step");
+        let demands = data.demands[0].clone();
+        let clock = Instant::now();
+        let step = mpc.step(data);
+        if k > 0 {
+            timed += clock.elapsed();
+        }
+        levels = plant.rk4_step(&levels, &step.input, &demands);
+        u_prev = std::hint::black_box(step.input);
+    }
+    timed
+}
 
 fn bench_closed_loop(
     c: &mut Criterion,
@@ -65,5 +127,24 @@ fn generated(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, reference, generated);
+fn warm_steps(c: &mut Criterion) {
+    bench_warm_steps(
+        c,
+        "warm_steps_1_to_23/reference",
+        &Problem::reference(),
+        23,
+        &Strategy::ALL,
+    );
+    let spec = generate(&GenerateSettings::barcelona(1)).expect("valid settings");
+    let problem = Problem::try_from(spec).expect("a generated network is valid");
+    bench_warm_steps(
+        c,
+        "warm_steps_1_to_3/barcelona",
+        &problem,
+        3,
+        &[Strategy::None, Strategy::Idib],
+    );
+}
+
+criterion_group!(benches, warm_steps, reference, generated);
 criterion_main!(benches);
