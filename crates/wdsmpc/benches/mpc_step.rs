@@ -15,11 +15,26 @@
 
 use std::time::{Duration, Instant};
 
-use criterion::{criterion_group, criterion_main, Criterion, SamplingMode, Throughput};
+use criterion::measurement::WallTime;
+use criterion::{
+    criterion_group, criterion_main, BenchmarkGroup, Criterion, SamplingMode, Throughput,
+};
 use wdsmpc::generate::{generate, GenerateSettings};
 use wdsmpc::model::TankDynamics;
 use wdsmpc::mpc::Mpc;
 use wdsmpc::{sim, Problem, Strategy};
+
+/// A group of benchmarks that each time `steps` MPC steps: ten samples of a few iterations
+/// each (a step takes up to a second), the throughput in steps.
+fn step_group<'a>(c: &'a mut Criterion, name: &str, steps: usize) -> BenchmarkGroup<'a, WallTime> {
+    let mut group = c.benchmark_group(name);
+    group.sample_size(10);
+    group.sampling_mode(SamplingMode::Flat);
+    group.warm_up_time(Duration::from_secs(1));
+    group.measurement_time(Duration::from_secs(5));
+    group.throughput(Throughput::Elements(steps as u64));
+    group
+}
 
 /// The warm steps `1..=warm` of the closed loop, each warm-started from the plan before it, as
 /// in `wdsmpc run`: only the controller's steps are timed, not its construction, the cold
@@ -33,12 +48,7 @@ fn bench_warm_steps(
 ) {
     let mut problem = problem.clone();
     problem.scenario.simulation_steps = warm + 1;
-    let mut group = c.benchmark_group(name);
-    group.sample_size(10);
-    group.sampling_mode(SamplingMode::Flat);
-    group.warm_up_time(Duration::from_secs(1));
-    group.measurement_time(Duration::from_secs(5));
-    group.throughput(Throughput::Elements(warm as u64));
+    let mut group = step_group(c, name, warm);
     for &s in strategies {
         group.bench_function(s.name(), |b| {
             b.iter_custom(|iterations| {
@@ -84,12 +94,7 @@ fn bench_closed_loop(
 ) {
     let mut problem = problem.clone();
     problem.scenario.simulation_steps = steps;
-    let mut group = c.benchmark_group(name);
-    group.sample_size(10);
-    group.sampling_mode(SamplingMode::Flat);
-    group.warm_up_time(Duration::from_secs(1));
-    group.measurement_time(Duration::from_secs(5));
-    group.throughput(Throughput::Elements(steps as u64));
+    let mut group = step_group(c, name, steps);
     let sc = &problem.scenario;
     for &s in strategies {
         group.bench_function(s.name(), |b| {
