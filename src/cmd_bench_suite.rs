@@ -57,7 +57,7 @@ pub struct SuiteArgs {
     #[arg(long, default_value_t = 60.0)]
     budget_s: f64,
     /// Resident memory [MiB] above which a case is stopped and marked (at least 1).
-    #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 4096)]
     mem_cap_mib: u64,
     /// Seed of the generated networks.
     #[arg(long, default_value_t = 1)]
@@ -260,7 +260,7 @@ fn case_problem(
     };
     Problem::try_from(spec).with_context(|| match (tanks, config) {
         (None, Some(p)) => format!(
-            "in configuration file {} (as the case sets it)",
+            "in configuration file {}, with the case's horizon, strategy and steps applied",
             p.display()
         ),
         _ => "the case's configuration is invalid".to_string(),
@@ -321,11 +321,24 @@ fn proc_status_kib(pid: Option<u32>, key: &str) -> Option<u64> {
 /// some 70 s) still has a warm median and its target cell a figure.
 const STEPS_BEFORE_BUDGET: usize = 2;
 
+/// The longest closed loop a case runs: some eleven years of hourly steps, far beyond what a
+/// benchmark needs, and small enough that the scenario's data for it fit in memory.
+const MAX_STEPS: usize = 100_000;
+
+/// `--steps` within [`MAX_STEPS`].
+fn check_steps(steps: usize) -> Result<()> {
+    if steps > MAX_STEPS {
+        bail!("--steps {steps}: at most {MAX_STEPS}");
+    }
+    Ok(())
+}
+
 /// The hidden `bench-case` subcommand: one case, reported on stdout as JSON lines.
 pub fn run_case(config: Option<&Path>, args: &CaseArgs) -> Result<()> {
     let clock = Instant::now();
     let strategy = Strategy::parse(&args.strategy)?;
     let tanks = parse_network(&args.network)?;
+    check_steps(args.steps)?;
     let problem = case_problem(config, tanks, args.horizon, strategy, args.steps, args.seed)?;
     let (net, sc) = (&problem.network, &problem.scenario);
     let mut mpc = Mpc::new(net, sc.sample_time_h, &problem.controller, strategy)?;
@@ -978,6 +991,10 @@ fn target_cell(
 pub fn run(config: Option<&Path>, args: &SuiteArgs) -> Result<()> {
     if args.steps < 2 {
         bail!("--steps {}: at least 2 (step 0 is the cold start; the statistics are over the warm steps)", args.steps);
+    }
+    check_steps(args.steps)?;
+    if args.mem_cap_mib == 0 {
+        bail!("--mem-cap-mib 0: a number of MiB, at least 1");
     }
     if !(args.budget_s.is_finite() && args.budget_s > 0.0) {
         bail!("--budget-s {}: a number of seconds > 0", args.budget_s);

@@ -202,15 +202,47 @@ fn bench_suite_rejects_an_invalid_configuration_before_running_a_case() {
     // No case ran, and no result file claims otherwise.
     assert!(!err.contains("[1/1]"), "{err}");
     assert!(!dir.path().join("s.json").exists());
+    // Generated networks do not read the configuration: a selection of them alone still runs.
+    let generated_only = wdsmpc(
+        dir.path(),
+        &[
+            "--config",
+            "bad.toml",
+            "bench-suite",
+            "--cases",
+            "tanks8/np24/idib",
+            "--list",
+        ],
+    );
+    assert!(
+        generated_only.status.success(),
+        "{}",
+        text(&generated_only.stderr)
+    );
+    assert_eq!(text(&generated_only.stdout).trim(), "tanks8/np24/idib");
 }
 
 #[test]
-fn bench_suite_rejects_a_memory_cap_of_zero() {
+fn bench_suite_rejects_a_memory_cap_of_zero_and_a_loop_too_long_to_hold() {
     let dir = tempfile::tempdir().unwrap();
-    let out = wdsmpc(dir.path(), &["bench-suite", "--mem-cap-mib", "0", "--list"]);
-    assert!(!out.status.success());
-    let err = text(&out.stderr);
-    assert!(err.contains("--mem-cap-mib") && err.contains('0'), "{err}");
+    let cases = [
+        (
+            ["--mem-cap-mib", "0"],
+            "--mem-cap-mib 0: a number of MiB, at least 1",
+        ),
+        (
+            ["--steps", "100000000000"],
+            "--steps 100000000000: at most 100000",
+        ),
+    ];
+    for (option, message) in cases {
+        let mut args = vec!["bench-suite", "--cases", "reference/np24/idib", "--list"];
+        args.extend(option);
+        let out = wdsmpc(dir.path(), &args);
+        assert_eq!(out.status.code(), Some(1), "{args:?}");
+        let err = text(&out.stderr);
+        assert!(err.contains(message), "{message} not in: {err}");
+    }
 }
 
 /// Drops the columns and fields that are timings, which differ from run to run.

@@ -1,9 +1,10 @@
 //! MPC steps of the closed loop, in two kinds of benchmark:
 //!
 //! - `warm_steps_1_to_N/...`: the warm-started steps `1..=N` of the closed loop, each from the
-//!   plan before it, as in `wdsmpc run`. Only the controller's steps are timed, not its
-//!   construction, the cold step 0 or the plant between steps; the time is that of the `N`
-//!   steps, and the throughput line gives steps per second (its inverse is the mean warm step).
+//!   plan before it, as in `wdsmpc run`. Only the controller's steps (forecast and solve, as
+//!   `wdsmpc bench-suite` times them) are timed, not its construction, the cold step 0 or
+//!   the plant between steps. The time is that of the `N` steps, and the throughput line
+//!   gives steps per second (its inverse is the mean warm step).
 //!   Every strategy on the reference network over its first day, `none` and `idib` on the
 //!   Barcelona-size preset (`GenerateSettings::barcelona(1)`) over three hours.
 //! - `closed_loop_N_steps/...`: whole short closed loops from the scenario's start, controller
@@ -37,8 +38,8 @@ fn step_group<'a>(c: &'a mut Criterion, name: &str, steps: usize) -> BenchmarkGr
 }
 
 /// The warm steps `1..=warm` of the closed loop, each warm-started from the plan before it, as
-/// in `wdsmpc run`: only the controller's steps are timed, not its construction, the cold
-/// step 0 or the plant between steps.
+/// in `wdsmpc run`: only the controller's steps (forecast and solve) are timed, not its
+/// construction, the cold step 0 or the plant between steps.
 fn bench_warm_steps(
     c: &mut Criterion,
     name: &str,
@@ -70,11 +71,13 @@ fn timed_warm_steps(problem: &Problem, strategy: Strategy, warm: usize) -> Durat
     let (mut levels, mut u_prev) = (sc.initial_levels_m.clone(), sc.input_prev_m3h.clone());
     let mut timed = Duration::ZERO;
     for k in 0..=warm {
+        // The controller's whole step, as `wdsmpc bench-suite` times it: the forecast and the
+        // OCP's data, then the solve from every start.
+        let clock = Instant::now();
         let data = mpc
             .data_at(sc, k, &levels, &u_prev)
             .expect("the scenario covers the step");
         let demands = data.demands[0].clone();
-        let clock = Instant::now();
         let step = mpc.step(data);
         if k > 0 {
             timed += clock.elapsed();
