@@ -325,8 +325,11 @@ const STEPS_BEFORE_BUDGET: usize = 2;
 /// benchmark needs, and small enough that the scenario's data for it fit in memory.
 const MAX_STEPS: usize = 100_000;
 
-/// `--steps` within [`MAX_STEPS`].
+/// `--steps` from 2 (the cold step and one warm step) to [`MAX_STEPS`].
 fn check_steps(steps: usize) -> Result<()> {
+    if steps < 2 {
+        bail!("--steps {steps}: at least 2 (step 0 is the cold start; the statistics are over the warm steps)");
+    }
     if steps > MAX_STEPS {
         bail!("--steps {steps}: at most {MAX_STEPS}");
     }
@@ -989,9 +992,6 @@ fn target_cell(
     })
 }
 pub fn run(config: Option<&Path>, args: &SuiteArgs) -> Result<()> {
-    if args.steps < 2 {
-        bail!("--steps {}: at least 2 (step 0 is the cold start; the statistics are over the warm steps)", args.steps);
-    }
     check_steps(args.steps)?;
     if args.mem_cap_mib == 0 {
         bail!("--mem-cap-mib 0: a number of MiB, at least 1");
